@@ -1,0 +1,1 @@
+"""predictability-lab solver: the paper's grid MDPs, value iteration and predictable policies."""
