@@ -1,1 +1,29 @@
-"""predictability-lab solver: the paper's grid MDPs, value iteration and predictable policies."""
+"""predictability-lab solver: the paper's grid MDPs, value iteration and predictable policies.
+
+Public API (the server and the command line use only these names):
+
+    grid = parse_grid(text, kind="maze" | "firefighter", start=None, name="")
+    sol = solve_policy(grid, "mdp_s" | "mdp_b:urdl" | "pred_action" | "pred_state" | "random",
+                       p_slip=0.5, epsilon=1e-3, gamma=None, softmax_tau=None, mix_lambda=None)
+    traj = sol.sample(rng, max_moves=10_000)
+    rows = policy_table(config_dict)
+"""
+
+from solver.errors import IllDefinedProblemError, LayoutError, NotConvergedError, SolverError
+from solver.evaluation import PolicySolution, Trajectory, policy_table, solve_policy
+from solver.grid import Grid, parse_grid
+from solver.sparse import ACTIONS
+
+__all__ = [
+    "ACTIONS",
+    "Grid",
+    "IllDefinedProblemError",
+    "LayoutError",
+    "NotConvergedError",
+    "PolicySolution",
+    "SolverError",
+    "Trajectory",
+    "parse_grid",
+    "policy_table",
+    "solve_policy",
+]
