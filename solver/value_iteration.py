@@ -1,4 +1,10 @@
-"""Value iteration and policy evaluation on the sparse MDP form: residual stop, NotConvergedError at the sweep limit."""
+"""Value iteration and policy evaluation on the sparse MDP form: residual stop, NotConvergedError at the limit.
+
+Methods: "jacobi" (synchronous sweeps, the reference), "gauss_seidel" (in-place sweeps with states
+relabelled by increasing BFS distance to a terminal on the reverse graph, after a pessimistic first pass),
+"auto" (Gauss-Seidel: never more sweeps in practice, and ~10^4x fewer on perfect mazes). Every method
+stops only once a plain synchronous backup of the returned V moves no value by eta or more.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from solver import kernels
 from solver.errors import NotConvergedError
 from solver.sparse import SparseMDP
 
@@ -14,7 +21,7 @@ METHODS: tuple[str, ...] = ("auto", "jacobi", "gauss_seidel")
 
 @dataclass(frozen=True)
 class ValueResult:
-    """V (S,) optimal values, Q (S, A) action values, sweeps done, residual max|V_k+1 - V_k| of the last sweep."""
+    """V (S,) optimal values; Q (S, A) action values of V; sweeps done; residual of the last backup."""
 
     V: np.ndarray
     Q: np.ndarray
@@ -22,30 +29,89 @@ class ValueResult:
     residual: float
 
 
+@dataclass(frozen=True)
+class _Arrays:
+    """The kernels' view of an MDP: prob in float32 when that is exact, rbar = sum_k prob * reward."""
+
+    succ: np.ndarray
+    prob: np.ndarray
+    rbar: np.ndarray
+    terminal: np.ndarray
+    gamma: float
+
+
 def _terminal_mask(mdp: SparseMDP) -> np.ndarray:
     term = np.asarray(mdp.terminal, dtype=bool)
     if term.size == 0:
         return np.zeros(mdp.n_states, dtype=bool)
-    return term
+    if term.shape != (mdp.n_states,):
+        raise ValueError(f"terminal has shape {term.shape}, expected ({mdp.n_states},)")
+    return np.ascontiguousarray(term)
+
+
+def _prepare(mdp: SparseMDP) -> _Arrays:
+    S = mdp.n_states
+    succ = np.ascontiguousarray(mdp.succ, dtype=np.int32)
+    prob = np.ascontiguousarray(mdp.prob, dtype=np.float64)
+    reward = np.ascontiguousarray(mdp.reward, dtype=np.float64)
+    if succ.ndim != 3 or prob.shape != succ.shape or reward.shape != succ.shape:
+        raise ValueError(
+            f"succ, prob, reward must share one (S, A, K) shape; got {succ.shape}, {prob.shape}, "
+            f"{reward.shape}"
+        )
+    # The kernels do not bounds-check; one pass over succ here is cheaper than a silent wrong read.
+    if succ.size and (succ.min() < 0 or succ.max() >= S):
+        raise ValueError(f"succ holds indices outside [0, {S})")
+    rbar = kernels.expected_reward(prob, reward)
+    K = succ.shape[2]
+    used = prob.reshape(-1, K).any(axis=0) if succ.size else np.ones(K, dtype=bool)
+    if not used.all() and used.any():
+        succ = np.ascontiguousarray(succ[:, :, used])
+        prob = np.ascontiguousarray(prob[:, :, used])
+    # float32 halves the bytes of prob; used only when it is lossless (0.5, 1.0, 0.25... in the mazes),
+    # so answers are bit-for-bit those of the float64 sweep.
+    prob32 = prob.astype(np.float32)
+    if np.array_equal(prob32, prob):
+        prob = prob32
+    return _Arrays(succ, prob, rbar, _terminal_mask(mdp), float(mdp.gamma))
 
 
 def q_values(mdp: SparseMDP, V: np.ndarray) -> np.ndarray:
     """Q (S, A) = sum_k prob * (reward + gamma * V[succ]); terminal rows are 0."""
-    Q = np.einsum("sak,sak->sa", mdp.prob, mdp.reward + mdp.gamma * V[mdp.succ])
-    Q[_terminal_mask(mdp)] = 0.0
-    return Q
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    if V.shape != (mdp.n_states,):
+        raise ValueError(f"V has shape {V.shape}, expected ({mdp.n_states},)")
+    return kernels.q_table(
+        np.ascontiguousarray(mdp.succ, dtype=np.int32),
+        np.ascontiguousarray(mdp.prob, dtype=np.float64),
+        np.ascontiguousarray(mdp.reward, dtype=np.float64),
+        _terminal_mask(mdp),
+        float(mdp.gamma),
+        V,
+    )
 
 
-def _not_converged(what: str, sweeps: int, residual: float, eta: float, mdp: SparseMDP) -> NotConvergedError:
+def _not_converged(what: str, sweeps: int, residual: float, eta: float, gamma: float) -> NotConvergedError:
+    if not np.isfinite(residual):
+        why = f"values became non-finite after {sweeps} sweeps (eta {eta:.3g})."
+    else:
+        why = f"{sweeps} sweeps done, residual {residual:.3g} still >= eta {eta:.3g}."
     hint = (
-        " With gamma = 1 (an SSP) this usually means some policy never reaches a terminal state"
-        " (improper policies), so values diverge or cycle."
-        if mdp.gamma >= 1.0
-        else ""
+        " With gamma = 1 (an SSP) this usually means the problem has improper policies: some policy"
+        " never reaches a terminal state, so values drift or diverge."
+        if gamma >= 1.0
+        else " Raise max_sweeps or eta."
     )
-    return NotConvergedError(
-        f"{what} did not converge: {sweeps} sweeps done, residual {residual:.3g} still >= eta {eta:.3g}.{hint}"
-    )
+    return NotConvergedError(f"{what} did not converge: {why}{hint}")
+
+
+def _check_args(method: str, eta: float, max_sweeps: int) -> None:
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; expected one of {METHODS}")
+    if not eta > 0:
+        raise ValueError(f"eta must be > 0, got {eta}")
+    if max_sweeps < 1:
+        raise ValueError(f"max_sweeps must be >= 1, got {max_sweeps}")
 
 
 def value_iteration(
@@ -56,21 +122,63 @@ def value_iteration(
     method: str = "auto",
     V0: np.ndarray | None = None,
 ) -> ValueResult:
-    """Bellman optimality backups until max|V_k+1 - V_k| < eta; terminals fixed at 0. Raises NotConvergedError."""
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; expected one of {METHODS}")
-    term = _terminal_mask(mdp)
-    V = np.zeros(mdp.n_states) if V0 is None else np.array(V0, dtype=np.float64)
-    V[term] = 0.0
+    """Bellman optimality backups until max|V_k+1 - V_k| < eta; terminals fixed at 0.
+
+    V (S,) in reward units; Q (S, A). Raises NotConvergedError after max_sweeps sweeps.
+    """
+    _check_args(method, eta, max_sweeps)
+    arr = _prepare(mdp)
+    S = mdp.n_states
+    V = np.zeros(S) if V0 is None else np.array(V0, dtype=np.float64).reshape(S)
+    V[arr.terminal] = 0.0
+    if method == "jacobi":
+        V, sweeps, residual = _jacobi_optimal(arr, V, eta, max_sweeps)
+    else:
+        V, sweeps, residual = _gauss_seidel_optimal(arr, V, eta, max_sweeps, first_pass=V0 is None)
+    Q = kernels.q_table_rbar(arr.succ, arr.prob, arr.rbar, arr.terminal, arr.gamma, V)
+    return ValueResult(V, Q, sweeps, residual)
+
+
+def _jacobi_optimal(arr: _Arrays, V: np.ndarray, eta: float, max_sweeps: int) -> tuple[np.ndarray, int, float]:
+    W = np.empty_like(V)
     residual = np.inf
     for sweep in range(1, max_sweeps + 1):
-        V_new = q_values(mdp, V).max(axis=1)
-        V_new[term] = 0.0
-        residual = float(np.max(np.abs(V_new - V))) if V.size else 0.0
-        V = V_new
+        residual = kernels.jacobi_sweep(arr.succ, arr.prob, arr.rbar, arr.terminal, arr.gamma, V, W)
+        V, W = W, V
         if residual < eta:
-            return ValueResult(V, q_values(mdp, V), sweep, residual)
-    raise _not_converged("value iteration", max_sweeps, residual, eta, mdp)
+            return V, sweep, residual
+        if not np.isfinite(residual):
+            raise _not_converged("value iteration", sweep, residual, eta, arr.gamma)
+    raise _not_converged("value iteration", max_sweeps, residual, eta, arr.gamma)
+
+
+def _gauss_seidel_optimal(
+    arr: _Arrays, V: np.ndarray, eta: float, max_sweeps: int, *, first_pass: bool
+) -> tuple[np.ndarray, int, float]:
+    S, A = arr.rbar.shape
+    order = kernels.reverse_bfs_order(arr.succ, arr.prob, np.ones((S, A), dtype=bool), arr.terminal)
+    succ, prob, rbar, term = kernels.relabel(arr.succ, arr.prob, arr.rbar, arr.terminal, order)
+    Vr = V[order]
+    W = np.empty_like(Vr)
+    residual = np.inf
+    sweep = 0
+    while sweep < max_sweeps:
+        if sweep == 0 and first_pass:
+            change = kernels.gauss_seidel_first_pass(succ, prob, rbar, term, arr.gamma, Vr)
+        else:
+            change = kernels.gauss_seidel_sweep(succ, prob, rbar, term, arr.gamma, Vr)
+        sweep += 1
+        if not np.isfinite(change):
+            raise _not_converged("value iteration", sweep, change, eta, arr.gamma)
+        if change < eta:
+            # An in-place sweep's change is not the Bellman residual; a synchronous backup decides.
+            residual = kernels.jacobi_sweep(succ, prob, rbar, term, arr.gamma, Vr, W)
+            if residual < eta:
+                out = np.empty(S)
+                out[order] = W
+                return out, sweep, residual
+        residual = change
+    raise _not_converged("value iteration", max_sweeps, residual, eta, arr.gamma)
 
 
 def policy_evaluation(
@@ -81,18 +189,59 @@ def policy_evaluation(
     max_sweeps: int = 1_000_000,
     method: str = "auto",
 ) -> np.ndarray:
-    """V^pi (S,) of a policy (S, A) of action probabilities, by sweeps until residual < eta."""
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; expected one of {METHODS}")
-    term = _terminal_mask(mdp)
-    pi = np.asarray(policy, dtype=np.float64)
-    V = np.zeros(mdp.n_states)
+    """V^pi (S,) of policy (S, A) (action probabilities per state), by sweeps until residual < eta."""
+    _check_args(method, eta, max_sweeps)
+    arr = _prepare(mdp)
+    S, A = arr.rbar.shape
+    pi = np.ascontiguousarray(policy, dtype=np.float64)
+    if pi.shape != (S, A):
+        raise ValueError(f"policy has shape {pi.shape}, expected ({S}, {A})")
+    V = np.zeros(S)
     residual = np.inf
-    for _ in range(max_sweeps):
-        V_new = np.einsum("sa,sa->s", pi, q_values(mdp, V))
-        V_new[term] = 0.0
-        residual = float(np.max(np.abs(V_new - V))) if V.size else 0.0
+    if method == "jacobi":
+        W = np.empty_like(V)
+        for sweep in range(1, max_sweeps + 1):
+            residual = kernels.jacobi_policy_sweep(
+                arr.succ, arr.prob, arr.rbar, arr.terminal, arr.gamma, pi, V, W
+            )
+            V, W = W, V
+            if residual < eta:
+                return V
+            if not np.isfinite(residual):
+                raise _not_converged("policy evaluation", sweep, residual, eta, arr.gamma)
+        raise _not_converged("policy evaluation", max_sweeps, residual, eta, arr.gamma)
+    # Order by distance to a terminal along the policy's own moves: for a deterministic proper policy
+    # that is a topological order, and one sweep is exact.
+    order = kernels.reverse_bfs_order(arr.succ, arr.prob, pi > 0.0, arr.terminal)
+    succ, prob, rbar, term = kernels.relabel(arr.succ, arr.prob, arr.rbar, arr.terminal, order)
+    pi_r = np.ascontiguousarray(pi[order])
+    W = np.empty_like(V)
+    for sweep in range(1, max_sweeps + 1):
+        change = kernels.gauss_seidel_policy_sweep(succ, prob, rbar, term, arr.gamma, pi_r, V)
+        if not np.isfinite(change):
+            raise _not_converged("policy evaluation", sweep, change, eta, arr.gamma)
+        if change < eta:
+            residual = kernels.jacobi_policy_sweep(succ, prob, rbar, term, arr.gamma, pi_r, V, W)
+            if residual < eta:
+                out = np.empty(S)
+                out[order] = W
+                return out
+        residual = change
+    raise _not_converged("policy evaluation", max_sweeps, residual, eta, arr.gamma)
+
+
+def _numpy_value_iteration(mdp: SparseMDP, *, eta: float, max_sweeps: int = 1_000_000) -> ValueResult:
+    """Plain vectorised-numpy Jacobi value iteration: the independent reference the tests compare to."""
+    term = _terminal_mask(mdp)
+    V = np.zeros(mdp.n_states)
+    for sweep in range(1, max_sweeps + 1):
+        Q = np.einsum("sak,sak->sa", mdp.prob, mdp.reward + mdp.gamma * V[mdp.succ])
+        Q[term] = 0.0
+        V_new = Q.max(axis=1)
+        residual = float(np.max(np.abs(V_new - V)))
         V = V_new
         if residual < eta:
-            return V
-    raise _not_converged("policy evaluation", max_sweeps, residual, eta, mdp)
+            Q = np.einsum("sak,sak->sa", mdp.prob, mdp.reward + mdp.gamma * V[mdp.succ])
+            Q[term] = 0.0
+            return ValueResult(V, Q, sweep, residual)
+    raise _not_converged("value iteration", max_sweeps, residual, eta, mdp.gamma)
