@@ -98,7 +98,10 @@ class PostgresServer:
             "--encoding=UTF8", "--locale=C", "--no-sync",
         )  # fmt: skip
         # fsync stays on: the durability story is tested on SQLite, but PG is run as deployed.
-        options = f"-c listen_addresses=127.0.0.1 -p {self.port} -k {self.sockdir} -c max_connections=200"
+        options = (
+            f"-c listen_addresses=127.0.0.1 -p {self.port} -k {self.sockdir}"
+            " -c max_connections=200"
+        )
         try:
             self._run("pg_ctl", "-D", str(self.datadir), "-l", str(self.logfile), "-o", options,
                       "-w", "-t", "60", "start")  # fmt: skip
@@ -120,7 +123,9 @@ class PostgresServer:
 
     def stop(self) -> None:
         if self.started:
-            self._run("pg_ctl", "-D", str(self.datadir), "-m", "immediate", "-w", "stop", check=False)
+            self._run(
+                "pg_ctl", "-D", str(self.datadir), "-m", "immediate", "-w", "stop", check=False
+            )
             self.started = False
         shutil.rmtree(self.root, ignore_errors=True)
 
@@ -180,10 +185,11 @@ def database_url(request: pytest.FixtureRequest) -> str:
 @pytest.fixture(scope="session")
 def chromium_path() -> str:
     """Debian's Chromium (Playwright cannot download its own browser here)."""
-    for candidate in (os.environ.get("CHROMIUM_PATH"), "/usr/bin/chromium", shutil.which("chromium")):
+    env_path = os.environ.get("CHROMIUM_PATH")
+    for candidate in (env_path, "/usr/bin/chromium", shutil.which("chromium")):
         if candidate and os.access(candidate, os.X_OK):
             return candidate
-    pytest.skip(f"{CHROMIUM_UNAVAILABLE}: install Debian's chromium (scripts/install_system_deps.sh)")
+    pytest.skip(f"{CHROMIUM_UNAVAILABLE}: see scripts/install_system_deps.sh")
 
 
 @pytest.fixture(scope="session")
