@@ -1,0 +1,296 @@
+// Boot: read the server's state, rebuild the flow, resume at the exact step, wire the outbox to the
+// "saving…" mark and the page events (blur/focus, visibility, fullscreen, reload) to the outbox.
+
+import { Outbox, getJson, newClientId, postJson } from "./net.js";
+import { setProgress, setSaving } from "./render.js";
+import { mazeTrial } from "./task.js";
+import {
+  blockIntroScreen,
+  completionScreen,
+  consentScreen,
+  errorScreen,
+  finalScreen,
+  infoScreen,
+  questionnaireScreen,
+  waitingScreen,
+} from "./screens.js";
+
+const REDIRECT_AFTER_MS = 5000;
+const DEFAULT_ITEMS = [
+  { name: "anticipation", text: "This robot was easy to anticipate." },
+  { name: "logic", text: "Its decisions seemed generally logical." },
+  { name: "surprise", text: "Some of its decisions surprised me." },
+];
+const DEFAULT_LABELS = ["strongly disagree", "disagree", "somewhat disagree", "neutral", "somewhat agree", "agree", "strongly agree"];
+
+const app = document.getElementById("app");
+const progressBar = document.querySelector("[data-testid=progress]");
+const savingMark = document.querySelector("[data-testid=saving]");
+const fullscreenButton = document.querySelector("[data-testid=fullscreen]");
+
+let outbox = null;
+let where = { block: null, maze_position: null, step: null }; // for page events
+
+function sleep(ms) {
+  return new Promise((resolve) => setTimeout(resolve, ms));
+}
+
+// Calls without a client_id (consent, complete) are idempotent on the server; retried until answered.
+async function postWithRetry(url, body, acceptStatuses = []) {
+  for (let attempt = 0; ; attempt += 1) {
+    try {
+      const result = await postJson(url, body);
+      if (result.ok || acceptStatuses.includes(result.status)) return result;
+      if (result.status >= 400 && result.status < 500 && ![401, 408, 429].includes(result.status)) return result;
+    } catch {
+      // network error: retry
+    }
+    await sleep(Math.min(8000, 500 * 2 ** attempt));
+  }
+}
+
+function logEvent(kind, detail, extra = {}) {
+  if (!outbox) return;
+  const body = { client_id: newClientId(), kind, client_ts: performance.now() };
+  const context = { ...where, ...extra };
+  for (const field of ["block", "maze_position", "step"]) {
+    if (context[field] !== null && context[field] !== undefined) body[field] = context[field];
+  }
+  if (detail) body.detail = String(detail).slice(0, 500);
+  outbox.enqueue("/api/events", body);
+}
+
+function watchPage(protocol) {
+  window.addEventListener("blur", () => logEvent("blur"));
+  window.addEventListener("focus", () => logEvent("focus"));
+  document.addEventListener("visibilitychange", () => {
+    logEvent(document.visibilityState === "hidden" ? "visibility_hidden" : "visibility_visible");
+  });
+  window.addEventListener("offline", () => logEvent("offline"));
+  window.addEventListener("online", () => {
+    logEvent("online");
+    outbox.kick();
+  });
+  document.addEventListener("fullscreenchange", () => {
+    const inFullscreen = document.fullscreenElement !== null;
+    logEvent(inFullscreen ? "fullscreen_enter" : "fullscreen_exit");
+    fullscreenButton.hidden = inFullscreen || !protocol.fullscreen;
+  });
+  if (protocol.fullscreen && document.fullscreenEnabled) {
+    fullscreenButton.hidden = false;
+    fullscreenButton.addEventListener("click", () => {
+      document.documentElement.requestFullscreen().catch((error) => logEvent("fullscreen_exit", `refused: ${error}`));
+    });
+  }
+}
+
+function navigationType() {
+  const navigation = performance.getEntriesByType("navigation")[0];
+  return navigation ? navigation.type : "navigate";
+}
+
+function colorCss(protocol, name) {
+  return (protocol.colors && protocol.colors[name]) || name;
+}
+
+// The study as a list of steps, each knowing whether the server (or the local outbox) has it.
+function buildFlow(state) {
+  const { protocol, trials } = state;
+  const queued = (url) => outbox.pendingBodies(url);
+  const queuedPredictions = queued("/api/predictions");
+  const doneSteps = (trial) => {
+    const steps = new Set(trial.answered);
+    for (const body of queuedPredictions) {
+      if (body.block === trial.block && body.maze_position === trial.maze_position) steps.add(body.step);
+    }
+    return steps;
+  };
+  const questionnaireDone = new Set(state.questionnaires_done);
+  for (const body of queued("/api/questionnaire")) questionnaireDone.add(body.block);
+  const finalDone = state.final_done || queued("/api/final").length > 0;
+
+  const steps = [];
+  steps.push({ kind: "consent", done: state.consented });
+  steps.push({ kind: "info", name: "instructions", html: protocol.instructions_html });
+  const practice = trials.filter((t) => t.phase === "practice");
+  const test = trials.filter((t) => t.phase !== "practice");
+  if (practice.length) steps.push({ kind: "info", name: "practice-intro", html: protocol.practice_intro_html });
+  for (const trial of practice) steps.push({ kind: "trial", trial, answered: doneSteps(trial) });
+  if (test.length) steps.push({ kind: "info", name: "test-intro", html: protocol.test_intro_html });
+  const blocks = [...new Set(test.map((t) => t.block))].sort((a, b) => a - b);
+  for (const block of blocks) {
+    const blockTrials = test.filter((t) => t.block === block).sort((a, b) => a.maze_position - b.maze_position);
+    const color = blockTrials[0].robot_color;
+    steps.push({ kind: "block-intro", block, blocks: blocks.length, color });
+    for (const trial of blockTrials) steps.push({ kind: "trial", trial, answered: doneSteps(trial) });
+    steps.push({ kind: "questionnaire", block, color, done: questionnaireDone.has(block) });
+  }
+  steps.push({ kind: "final", done: finalDone });
+
+  for (const step of steps) {
+    if (step.kind === "trial") {
+      step.done = step.answered.size >= step.trial.actions.length;
+      step.started = step.answered.size > 0;
+    } else if (step.kind !== "info" && step.kind !== "block-intro") {
+      step.started = step.done;
+    }
+  }
+  // An information screen is behind the participant once anything after it has been answered.
+  let laterStarted = false;
+  for (let i = steps.length - 1; i >= 0; i -= 1) {
+    const step = steps[i];
+    if (step.kind === "info" || step.kind === "block-intro") step.done = laterStarted;
+    else if (step.kind !== "consent") laterStarted = laterStarted || step.started;
+  }
+  const colors = blocks.map((b) => test.find((t) => t.block === b).robot_color);
+  const total = trials.reduce((sum, t) => sum + t.actions.length, 0);
+  const answered = steps.filter((s) => s.kind === "trial").reduce((sum, s) => sum + Math.min(s.answered.size, s.trial.actions.length), 0);
+  return { steps, colors, total, answered };
+}
+
+function firstUnanswered(trial, answered) {
+  for (let step = 0; step < trial.actions.length; step += 1) if (!answered.has(step)) return step;
+  return trial.actions.length;
+}
+
+async function runFlow(state) {
+  const { protocol } = state;
+  const flow = buildFlow(state);
+  let answeredCount = flow.answered;
+  const updateProgress = () => setProgress(progressBar, flow.total ? answeredCount / flow.total : 0);
+  updateProgress();
+  const startIndex = flow.steps.findIndex((s) => !s.done);
+  // One "reload" event per page load that comes back into a study already under way (a reload,
+  // or the same participant in another tab/browser), saying where it resumed.
+  const resumeStep = flow.steps[startIndex];
+  if (navigationType() === "reload" || (startIndex > 1 && resumeStep)) {
+    let at = resumeStep ? resumeStep.kind : "end";
+    const extra = {};
+    if (resumeStep && resumeStep.kind === "trial") {
+      const t = resumeStep.trial;
+      extra.block = t.block;
+      extra.maze_position = t.maze_position;
+      extra.step = firstUnanswered(t, resumeStep.answered);
+      at = `block ${t.block} maze ${t.maze_position} step ${extra.step}`;
+    }
+    logEvent("reload", `navigation ${navigationType()}; resumed at ${at}`, extra);
+  }
+
+  for (let i = Math.max(0, startIndex); i < flow.steps.length; i += 1) {
+    const step = flow.steps[i];
+    if (step.done) continue;
+    where = { block: null, maze_position: null, step: null };
+    if (step.kind === "consent") {
+      await consentScreen(app, { html: protocol.consent_html });
+      waitingScreen(app, { text: "One moment…" });
+      const result = await postWithRetry("/api/consent", {});
+      if (!result.ok) throw new Error(`consent refused (${result.status})`);
+    } else if (step.kind === "info") {
+      await infoScreen(app, { name: step.name, html: step.html });
+    } else if (step.kind === "block-intro") {
+      await blockIntroScreen(app, {
+        html: protocol.block_intro_html,
+        colorName: step.color,
+        colorCss: colorCss(protocol, step.color),
+        block: step.block,
+        blocks: step.blocks,
+      });
+    } else if (step.kind === "trial") {
+      const { trial } = step;
+      where = { block: trial.block, maze_position: trial.maze_position, step: null };
+      const run = mazeTrial.run(app, {
+        trial,
+        start_step: firstUnanswered(trial, step.answered),
+        robot_color: colorCss(protocol, trial.robot_color),
+        move_delay_ms: protocol.move_delay_ms ?? 300,
+        end_delay_ms: protocol.move_delay_ms ?? 300,
+        feedback: Boolean(protocol.feedback),
+        on_response(record) {
+          outbox.enqueue("/api/predictions", { client_id: newClientId(), ...record });
+          answeredCount += 1;
+          updateProgress();
+        },
+        on_early_press(press) {
+          logEvent("early_press", `key ${press.key} at ${press.key_ts.toFixed(3)} ms`, {
+            block: press.block,
+            maze_position: press.maze_position,
+            step: press.step,
+          });
+        },
+      });
+      await run.finished;
+    } else if (step.kind === "questionnaire") {
+      where = { block: step.block, maze_position: null, step: null };
+      const answers = await questionnaireScreen(app, {
+        items: protocol.items ?? DEFAULT_ITEMS,
+        labels: protocol.likert_labels ?? DEFAULT_LABELS,
+        colorName: step.color,
+        colorCss: colorCss(protocol, step.color),
+      });
+      outbox.enqueue("/api/questionnaire", { client_id: newClientId(), block: step.block, ...answers });
+    } else if (step.kind === "final") {
+      const answers = await finalScreen(app, { genders: protocol.genders ?? [], colors: flow.colors });
+      outbox.enqueue("/api/final", { client_id: newClientId(), ...answers });
+    }
+  }
+  return finish();
+}
+
+async function finish() {
+  where = { block: null, maze_position: null, step: null };
+  if (outbox.pending > 0) waitingScreen(app, { text: "Saving your answers… please keep this page open." });
+  await outbox.drained();
+  waitingScreen(app, { text: "Finishing…" });
+  const result = await postWithRetry("/api/complete", {}, [409]);
+  if (result.status === 409) {
+    // Something is missing on the server (e.g. a refused answer): rebuild from its state.
+    const state = await getJson("/api/session");
+    if (state.status === "completed") return showCompletion(state.completion_code, state.redirect_url);
+    return runFlow(state);
+  }
+  if (!result.ok) throw new Error(`completion refused (${result.status})`);
+  return showCompletion(result.data.completion_code, result.data.redirect_url);
+}
+
+function showCompletion(code, redirectUrl) {
+  setProgress(progressBar, 1);
+  const safeRedirect = redirectUrl && /^https?:\/\//i.test(redirectUrl) ? redirectUrl : null;
+  completionScreen(app, { code, redirectUrl: safeRedirect });
+  if (safeRedirect) setTimeout(() => window.location.assign(safeRedirect), REDIRECT_AFTER_MS);
+}
+
+async function boot() {
+  let state;
+  try {
+    state = await getJson("/api/session");
+  } catch (error) {
+    errorScreen(app, {
+      text: error.status === 401
+        ? "Your session could not be found. Please open the study link you were given again."
+        : "The study could not be loaded. Please check your connection and reload the page.",
+    });
+    return;
+  }
+  if (state.protocol && state.protocol.title) document.title = state.protocol.title;
+  outbox = new Outbox(state.session_id);
+  outbox.onChange(({ pending }) => setSaving(savingMark, pending));
+  // Exposed for diagnostics and the browser tests (read-only use).
+  window.__study = { outbox };
+  watchPage(state.protocol);
+  if (state.status === "completed") {
+    showCompletion(state.completion_code, state.redirect_url);
+    return;
+  }
+  if (state.status === "withdrawn") {
+    errorScreen(app, { text: "This session has been closed. Thank you for your time." });
+    return;
+  }
+  try {
+    await runFlow(state);
+  } catch (error) {
+    console.error(error);
+    errorScreen(app, { text: "Something went wrong. Please reload the page; your answers so far are saved." });
+  }
+}
+
+boot();

@@ -1,0 +1,110 @@
+// Draws the maze and the robot. Pure DOM: no timers, no network, no clocks. The caller decides
+// *when* a change is made (task.js/input.js do it inside a requestAnimationFrame callback, so the
+// change is painted in that very frame).
+
+const CELL_CLASS = {
+  "#": "cell-wall",
+  ".": "cell-floor",
+  "~": "cell-slippery",
+  G: "cell-goal",
+  S: "cell-start",
+};
+
+// Paper cell names: column letters from the left (A, B, … AA), row number from the BOTTOM, 0-based
+// (solver/grid.py). "C1" is column 2, one row above the bottom row.
+export function columnLetters(x) {
+  let letters = "";
+  let n = x + 1;
+  while (n > 0) {
+    const r = (n - 1) % 26;
+    letters = String.fromCharCode(65 + r) + letters;
+    n = Math.floor((n - 1) / 26);
+  }
+  return letters;
+}
+
+export function cellName(x, yFromBottom) {
+  return `${columnLetters(x)}${yFromBottom}`;
+}
+
+export function clear(root) {
+  while (root.firstChild) root.removeChild(root.firstChild);
+}
+
+export function element(tag, { className, text, testid, attrs } = {}, children = []) {
+  const el = document.createElement(tag);
+  if (className) el.className = className;
+  if (text !== undefined && text !== null) el.textContent = String(text);
+  if (testid) el.dataset.testid = testid;
+  if (attrs) for (const [name, value] of Object.entries(attrs)) el.setAttribute(name, value);
+  for (const child of children) if (child) el.appendChild(child);
+  return el;
+}
+
+// Builds the maze of one trial inside root; returns the handle the task uses to change it.
+export function drawMaze(root, { layout, robotColor, phase, block, maze, mazePosition }) {
+  clear(root);
+  const height = layout.length;
+  const width = Math.max(...layout.map((row) => row.length));
+  const grid = element("div", { className: "maze", testid: "maze" });
+  grid.dataset.phase = phase;
+  grid.dataset.block = String(block);
+  grid.dataset.maze = maze;
+  grid.dataset.mazePosition = String(mazePosition);
+  grid.setAttribute("role", "img");
+  grid.setAttribute("aria-label", `maze ${maze}`);
+  // CSSOM custom properties, not a style attribute: allowed under a strict CSP.
+  grid.style.setProperty("--maze-columns", String(width));
+  grid.style.setProperty("--maze-rows", String(height));
+  grid.style.setProperty("--robot-color", robotColor);
+
+  const cells = new Map();
+  layout.forEach((row, rowIndex) => {
+    const y = height - 1 - rowIndex;
+    for (let x = 0; x < width; x += 1) {
+      const ch = row[x] ?? "#";
+      const cell = element("div", { className: `cell ${CELL_CLASS[ch] ?? "cell-floor"}` });
+      const name = cellName(x, y);
+      cell.dataset.cell = name;
+      cells.set(name, cell);
+      grid.appendChild(cell);
+    }
+  });
+  const robot = element("div", { className: "robot", testid: "robot", attrs: { "aria-hidden": "true" } });
+  root.appendChild(grid);
+
+  return {
+    element: grid,
+    // Moves the robot and updates the test hooks of docs/api.md / issue 2.
+    showRobot(cell, step) {
+      const target = cells.get(cell);
+      if (!target) throw new Error(`render: cell ${cell} is not in maze ${maze}`);
+      target.appendChild(robot);
+      grid.dataset.robotCell = cell;
+      grid.dataset.step = String(step);
+    },
+    setAwaiting(awaiting) {
+      if (awaiting) grid.dataset.awaiting = "true";
+      else delete grid.dataset.awaiting;
+    },
+    setFeedback(kind) {
+      grid.classList.remove("feedback-correct", "feedback-wrong");
+      if (kind) grid.classList.add(`feedback-${kind}`);
+    },
+    markDone() {
+      delete grid.dataset.awaiting;
+      grid.dataset.done = "true";
+    },
+  };
+}
+
+export function setProgress(bar, fraction) {
+  const percent = Math.max(0, Math.min(100, Math.round(fraction * 100)));
+  bar.setAttribute("aria-valuenow", String(percent));
+  const fill = bar.querySelector(".progress-fill");
+  if (fill) fill.style.width = `${percent}%`;
+}
+
+export function setSaving(mark, pending) {
+  mark.hidden = pending === 0;
+}
