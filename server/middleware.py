@@ -1,0 +1,180 @@
+"""Security headers on every response, a 64 KiB request body limit, the docs switch, /healthz.
+
+Both middlewares are plain ASGI (no BaseHTTPMiddleware): they never buffer a body, and the limit
+holds for chunked uploads that carry no Content-Length.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from fastapi import APIRouter, FastAPI, Request
+from starlette.datastructures import MutableHeaders
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+MAX_BODY_BYTES = 64 * 1024
+
+CONTENT_SECURITY_POLICY = "; ".join(
+    [
+        "default-src 'self'",
+        "script-src 'self'",
+        "style-src 'self'",
+        "img-src 'self' data:",
+        "connect-src 'self'",
+        "form-action 'self'",
+        "frame-ancestors 'none'",
+        "object-src 'none'",
+        "base-uri 'none'",
+    ]
+)
+
+SECURITY_HEADERS: dict[str, str] = {
+    "content-security-policy": CONTENT_SECURITY_POLICY,
+    "x-content-type-options": "nosniff",
+    "referrer-policy": "no-referrer",
+    "x-frame-options": "DENY",
+    "cross-origin-opener-policy": "same-origin",
+}
+
+DOCS_PATHS = ("/docs", "/redoc", "/openapi.json")
+
+
+def docs_kwargs(debug: bool) -> dict[str, Any]:
+    """FastAPI() arguments: the interactive docs and the schema exist only in debug."""
+    if debug:
+        return {"docs_url": "/docs", "redoc_url": "/redoc", "openapi_url": "/openapi.json"}
+    return {"docs_url": None, "redoc_url": None, "openapi_url": None}
+
+
+class SecurityHeadersMiddleware:
+    """Adds SECURITY_HEADERS to every HTTP response that does not set its own value."""
+
+    def __init__(self, app: ASGIApp, *, debug: bool = False) -> None:
+        self.app = app
+        self.debug = debug
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        # Swagger UI and ReDoc load CDN and inline scripts: in debug only, they go without CSP.
+        relaxed = self.debug and str(scope.get("path", "")).startswith(DOCS_PATHS[:2])
+
+        async def send_with_headers(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                headers = MutableHeaders(scope=message)
+                for name, value in SECURITY_HEADERS.items():
+                    if relaxed and name == "content-security-policy":
+                        continue
+                    if name not in headers:
+                        headers.append(name, value)
+            await send(message)
+
+        await self.app(scope, receive, send_with_headers)
+
+
+class _BodyTooLarge(Exception):
+    pass
+
+
+async def _send_status(send: Send, status: int, detail: str) -> None:
+    body = json.dumps({"detail": detail}).encode()
+    await send(
+        {
+            "type": "http.response.start",
+            "status": status,
+            "headers": [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(body)).encode()),
+                (b"connection", b"close"),
+            ],
+        }
+    )
+    await send({"type": "http.response.body", "body": body})
+
+
+class BodyLimitMiddleware:
+    """413 for a request body over `max_bytes`, by Content-Length or by counting the chunks read.
+
+    When the count trips mid-stream, the app's own reaction (often a 400 "error parsing the body")
+    is swallowed and a 413 is sent instead, so the handler never sees a truncated body.
+    """
+
+    def __init__(self, app: ASGIApp, *, max_bytes: int = MAX_BODY_BYTES) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        too_large_detail = f"request body larger than {self.max_bytes} bytes"
+        for name, value in scope.get("headers", []):
+            if name == b"content-length":
+                try:
+                    declared = int(value)
+                except ValueError:
+                    await _send_status(send, 400, "invalid Content-Length")
+                    return
+                if declared > self.max_bytes:
+                    await _send_status(send, 413, too_large_detail)
+                    return
+
+        received = 0
+        too_large = False
+        response_started = False
+
+        async def counting_receive() -> Message:
+            nonlocal received, too_large
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.max_bytes:
+                    too_large = True
+                    raise _BodyTooLarge
+            return message
+
+        async def guarded_send(message: Message) -> None:
+            nonlocal response_started
+            if too_large:
+                return
+            if message["type"] == "http.response.start":
+                response_started = True
+            await send(message)
+
+        try:
+            await self.app(scope, counting_receive, guarded_send)
+        except _BodyTooLarge:
+            pass
+        except Exception:
+            if not too_large:
+                raise
+        if too_large and not response_started:
+            await _send_status(send, 413, too_large_detail)
+
+
+ops_router = APIRouter(include_in_schema=False)
+
+
+@ops_router.get("/healthz")
+async def healthz() -> dict[str, str]:
+    """Liveness, and the load benchmark's no-op baseline: touches no database."""
+    return {"status": "ok"}
+
+
+@ops_router.post("/healthz")
+async def healthz_post(request: Request) -> dict[str, str]:
+    """The no-op baseline for writes: parses a JSON body like a prediction, stores nothing."""
+    try:
+        json.loads(await request.body())
+    except ValueError:
+        return {"status": "invalid json"}
+    return {"status": "ok"}
+
+
+def install(app: FastAPI, *, debug: bool = False, max_body_bytes: int = MAX_BODY_BYTES) -> None:
+    """Adds the middlewares (headers outermost, so a 413 carries them too) and /healthz."""
+    app.add_middleware(BodyLimitMiddleware, max_bytes=max_body_bytes)
+    app.add_middleware(SecurityHeadersMiddleware, debug=debug)
+    app.include_router(ops_router)
