@@ -1,0 +1,118 @@
+"""create_app(settings): engine, sessions, templates, static files, routers, and the startup lifespan."""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from importlib import metadata
+from pathlib import Path
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+from fastapi.templating import Jinja2Templates
+from starlette.concurrency import run_in_threadpool
+
+from server import db as dbmod
+from server import store
+from server.routes import pages, participant
+from server.runtime import build_runtime, solve_all
+from server.settings import Settings
+from server.middleware import docs_kwargs
+from server.study_config import LoadedConfig, load_config
+
+log = logging.getLogger(__name__)
+
+
+def solver_version() -> str:
+    try:
+        return metadata.version("predictability-lab")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def asset_version(static_dir: Path) -> str:
+    """A short hash of the static files' names, sizes and mtimes: the page's cache-busting tag."""
+    h = hashlib.sha256()
+    if static_dir.is_dir():
+        for p in sorted(static_dir.rglob("*")):
+            if p.is_file():
+                st = p.stat()
+                h.update(f"{p.relative_to(static_dir)}:{st.st_size}:{st.st_mtime_ns};".encode())
+    return h.hexdigest()[:12]
+
+
+def _startup(app: FastAPI, settings: Settings, loaded: LoadedConfig) -> None:
+    """Tables, every policy solved, the studies row, then the frozen runtime on app.state."""
+    dbmod.create_tables(app.state.engine)
+    solutions = solve_all(loaded)
+    with app.state.sessionmaker() as db:
+        study_id = store.record_study(db, config_id=loaded.config_id, content_hash=loaded.content_hash,
+                                      config_text=loaded.text, solver_version=solver_version())
+    app.state.runtime = build_runtime(loaded, solutions, study_id)
+    log.info("study %s (sha256 %s…) ready, database %s", loaded.config_id, loaded.content_hash[:12],
+             app.state.engine.url.render_as_string(hide_password=True))
+
+
+def _install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(store.StoreError)
+    async def _store_error(_request: Request, exc: store.StoreError) -> JSONResponse:
+        content: dict[str, object] = {"detail": exc.message}
+        if isinstance(exc, store.FieldError):
+            content = {"detail": [{"loc": ["body", exc.field], "msg": exc.message,
+                                   "type": "value_error"}], "message": exc.message}
+        elif isinstance(exc, store.Incomplete):
+            content["missing"] = exc.missing
+        return JSONResponse(content, status_code=exc.status_code)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
+                  for e in exc.errors()]
+        first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
+        field = ".".join(str(p) for p in first["loc"] if p != "body") or "body"
+        return JSONResponse({"detail": errors, "message": f"{field}: {first['msg']}"}, status_code=422)
+
+
+def _add_routers(app: FastAPI) -> None:
+    """Every router of the app. Other engineers add theirs here (admin: one line each)."""
+    app.include_router(pages.router)
+    app.include_router(participant.router)
+    # ---- admin routers (server/routes/admin*.py) go below this line ----
+
+
+def _add_middleware(app: FastAPI, settings: Settings) -> None:
+    """Middleware, outermost last. The hardening engineer adds server/middleware.py here."""
+    # ---- middleware (server/middleware.py) goes below this line ----
+
+
+def create_app(settings: Settings) -> FastAPI:
+    """The app for `settings`; raises ConfigError at once if the study config is invalid."""
+    loaded = load_config(settings.study_config)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        await run_in_threadpool(_startup, app, settings, loaded)
+        try:
+            yield
+        finally:
+            app.state.engine.dispose()
+
+    app = FastAPI(title=loaded.config.study.title, lifespan=lifespan, **docs_kwargs(settings.debug))
+    engine = dbmod.make_engine(settings.database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms)
+    write_sessions, read_sessions = dbmod.make_sessionmakers(engine)
+    app.state.settings = settings
+    app.state.engine = engine
+    app.state.sessionmaker = write_sessions
+    app.state.read_sessionmaker = read_sessions
+    app.state.loaded_config = loaded
+    app.state.templates = Jinja2Templates(directory=str(settings.templates_dir))
+    app.state.asset_version = asset_version(settings.static_dir)
+    app.mount("/static", StaticFiles(directory=str(settings.static_dir), check_dir=False), name="static")
+    _install_error_handlers(app)
+    _add_routers(app)
+    _add_middleware(app, settings)
+    return app

@@ -1,0 +1,54 @@
+"""Dependency aliases: one SQLAlchemy session per request, the participant from its cookie."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request
+from sqlalchemy.orm import Session
+
+from server import store
+from server.models import StudySession
+from server.runtime import StudyRuntime
+from server.settings import Settings
+
+COOKIE_NAME = "pl_session"
+
+
+def get_session(request: Request) -> Iterator[Session]:
+    """A write session (SQLite: BEGIN IMMEDIATE), closed (rolled back if open) after the request."""
+    with request.app.state.sessionmaker() as db:
+        yield db
+
+
+def get_read_session(request: Request) -> Iterator[Session]:
+    """A read-only session: no write lock is taken at BEGIN (exports, dashboards)."""
+    with request.app.state.read_sessionmaker() as db:
+        yield db
+
+
+def get_runtime(request: Request) -> StudyRuntime:
+    return request.app.state.runtime  # type: ignore[no-any-return]
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings  # type: ignore[no-any-return]
+
+
+SessionDep = Annotated[Session, Depends(get_session)]
+ReadSessionDep = Annotated[Session, Depends(get_read_session)]
+RuntimeDep = Annotated[StudyRuntime, Depends(get_runtime)]
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+
+def get_participant(request: Request, db: SessionDep, runtime: RuntimeDep) -> StudySession:
+    """The session of the pl_session cookie (looked up by its SHA-256), else 401."""
+    token = request.cookies.get(COOKIE_NAME)
+    sess = store.session_by_token(db, token) if token else None
+    if sess is None or sess.participant.study_id != runtime.study_id:
+        raise HTTPException(status_code=401, detail="no valid study session: open the study link again")
+    return sess
+
+
+ParticipantDep = Annotated[StudySession, Depends(get_participant)]

@@ -1,0 +1,58 @@
+"""The participant API of docs/api.md: the session state and every write, identity from the cookie."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+from fastapi.responses import JSONResponse
+
+from server import store
+from server.deps import ParticipantDep, RuntimeDep, SessionDep
+from server.schemas import CompleteIn, ConsentIn, EventIn, FinalIn, PredictionIn, QuestionnaireIn
+
+router = APIRouter(prefix="/api", tags=["participant"])
+
+
+def _ack(ack: store.Ack) -> JSONResponse:
+    return JSONResponse(ack.as_dict(), headers={"Cache-Control": "no-store"})
+
+
+@router.get("/session")
+def get_session_state(db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep) -> JSONResponse:
+    """The resume state: protocol texts, every trial with the steps already stored, progress."""
+    return JSONResponse(store.session_state(db, runtime, sess), headers={"Cache-Control": "no-store"})
+
+
+@router.post("/consent")
+def post_consent(body: ConsentIn, db: SessionDep, sess: ParticipantDep) -> JSONResponse:
+    """Record consent (idempotent: the first time is kept)."""
+    return JSONResponse(store.record_consent(db, sess))
+
+
+@router.post("/predictions")
+def post_prediction(body: PredictionIn, db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep) -> JSONResponse:
+    """One arrow-key prediction; a retry gets the original acknowledgement."""
+    return _ack(store.record_prediction(db, runtime, sess, body))
+
+
+@router.post("/events")
+def post_event(body: EventIn, db: SessionDep, sess: ParticipantDep) -> JSONResponse:
+    """A page event (blur, visibility, fullscreen, reload, early press, offline)."""
+    return _ack(store.record_event(db, sess, body))
+
+
+@router.post("/questionnaire")
+def post_questionnaire(body: QuestionnaireIn, db: SessionDep, sess: ParticipantDep) -> JSONResponse:
+    """The 3-item Likert questionnaire after a block."""
+    return _ack(store.record_questionnaire(db, sess, body))
+
+
+@router.post("/final")
+def post_final(body: FinalIn, db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep) -> JSONResponse:
+    """Age, gender and the two rankings of the robots."""
+    return _ack(store.record_final(db, runtime, sess, body))
+
+
+@router.post("/complete")
+def post_complete(body: CompleteIn, db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep) -> JSONResponse:
+    """Finish: 409 listing what is missing, else the completion code and redirect URL."""
+    return JSONResponse(store.complete(db, runtime, sess), headers={"Cache-Control": "no-store"})
