@@ -21,6 +21,7 @@ from server import store
 from server.routes import pages, participant
 from server.runtime import build_runtime, solve_all
 from server.settings import Settings
+from server import middleware
 from server.middleware import docs_kwargs
 from server.study_config import LoadedConfig, load_config
 
@@ -87,6 +88,7 @@ def _add_routers(app: FastAPI) -> None:
 def _add_middleware(app: FastAPI, settings: Settings) -> None:
     """Middleware, outermost last. The hardening engineer adds server/middleware.py here."""
     # ---- middleware (server/middleware.py) goes below this line ----
+    middleware.install(app, debug=settings.debug)
 
 
 def create_app(settings: Settings) -> FastAPI:
