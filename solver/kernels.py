@@ -3,8 +3,11 @@
 Why numba: a fused single pass over the (S, A, K) index arrays is what reaches memory bandwidth; numpy
 needs several temporaries per sweep (about 2x the peer at best) and numba is a pure-wheel dependency.
 
-Shapes, for every kernel: succ int32 (S, A, K) successor indices; prob float32 or float64 (S, A, K);
-rbar float64 (S, A) expected reward sum_k prob * reward; terminal bool (S,); V float64 (S,).
+Shapes, for the sweep kernels: succ int32 (S, A, K) successor indices; probabilities as codes
+pcode (S, A, K) into a float64 table ptab, expected rewards rbar = sum_k prob * reward as codes
+rcode (S, A) into rtab (see `encode`: lossless, uint8 when at most 256 distinct values, as in every
+maze); terminal bool (S,); V float64 (S,). Codes cut the bytes a sweep reads from 40 to 17 per
+(state, action) in a 2-outcome maze, and a sweep is bound by those bytes.
 Gauss-Seidel kernels sweep states in index order: callers relabel states first (see `relabel`), so the
 sweep reads every array sequentially instead of jumping around memory.
 """
@@ -46,7 +49,7 @@ def q_table(succ, prob, reward, terminal, gamma, V):  # pragma: no cover - compi
 
 
 @njit(cache=True, nogil=True)
-def jacobi_sweep(succ, prob, rbar, terminal, gamma, V, V_out):  # pragma: no cover - compiled
+def jacobi_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out):  # pragma: no cover - compiled
     """One synchronous optimality sweep V_out <- max_a Q(V); returns max |V_out - V|."""
     S, A, K = succ.shape
     residual = 0.0
@@ -58,10 +61,8 @@ def jacobi_sweep(succ, prob, rbar, terminal, gamma, V, V_out):  # pragma: no cov
             for a in range(A):
                 acc = 0.0
                 for k in range(K):
-                    acc += prob[s, a, k] * V[succ[s, a, k]]
-                q = rbar[s, a] + gamma * acc
-                if q > best:
-                    best = q
+                    acc += ptab[pcode[s, a, k]] * V[succ[s, a, k]]
+                best = max(best, rtab[rcode[s, a]] + gamma * acc)
             V_out[s] = best
         d = abs(V_out[s] - V[s])
         if d > residual or d != d:  # NaN propagates, so divergence is never mistaken for convergence
@@ -70,7 +71,7 @@ def jacobi_sweep(succ, prob, rbar, terminal, gamma, V, V_out):  # pragma: no cov
 
 
 @njit(cache=True, nogil=True)
-def jacobi_policy_sweep(succ, prob, rbar, terminal, gamma, policy, V, V_out):  # pragma: no cover
+def jacobi_policy_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out):  # pragma: no cover
     """One synchronous evaluation sweep V_out <- sum_a policy * Q(V); returns max |V_out - V|."""
     S, A, K = succ.shape
     residual = 0.0
@@ -84,8 +85,8 @@ def jacobi_policy_sweep(succ, prob, rbar, terminal, gamma, policy, V, V_out):  #
                 if w != 0.0:
                     acc = 0.0
                     for k in range(K):
-                        acc += prob[s, a, k] * V[succ[s, a, k]]
-                    v += w * (rbar[s, a] + gamma * acc)
+                        acc += ptab[pcode[s, a, k]] * V[succ[s, a, k]]
+                    v += w * (rtab[rcode[s, a]] + gamma * acc)
             V_out[s] = v
         d = abs(V_out[s] - V[s])
         if d > residual or d != d:
@@ -94,7 +95,7 @@ def jacobi_policy_sweep(succ, prob, rbar, terminal, gamma, policy, V, V_out):  #
 
 
 @njit(cache=True, nogil=True)
-def gauss_seidel_sweep(succ, prob, rbar, terminal, gamma, V):  # pragma: no cover - compiled
+def gauss_seidel_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, V):  # pragma: no cover - compiled
     """One in-place optimality sweep in index order; returns the largest change made."""
     S, A, K = succ.shape
     residual = 0.0
@@ -106,10 +107,8 @@ def gauss_seidel_sweep(succ, prob, rbar, terminal, gamma, V):  # pragma: no cove
             for a in range(A):
                 acc = 0.0
                 for k in range(K):
-                    acc += prob[s, a, k] * V[succ[s, a, k]]
-                q = rbar[s, a] + gamma * acc
-                if q > new:
-                    new = q
+                    acc += ptab[pcode[s, a, k]] * V[succ[s, a, k]]
+                new = max(new, rtab[rcode[s, a]] + gamma * acc)
         d = abs(new - V[s])
         if d > residual or d != d:
             residual = d
@@ -118,7 +117,7 @@ def gauss_seidel_sweep(succ, prob, rbar, terminal, gamma, V):  # pragma: no cove
 
 
 @njit(cache=True, nogil=True)
-def gauss_seidel_policy_sweep(succ, prob, rbar, terminal, gamma, policy, V):  # pragma: no cover
+def gauss_seidel_policy_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V):  # pragma: no cover
     """One in-place evaluation sweep in index order; returns the largest change made."""
     S, A, K = succ.shape
     residual = 0.0
@@ -130,8 +129,8 @@ def gauss_seidel_policy_sweep(succ, prob, rbar, terminal, gamma, policy, V):  # 
                 if w != 0.0:
                     acc = 0.0
                     for k in range(K):
-                        acc += prob[s, a, k] * V[succ[s, a, k]]
-                    new += w * (rbar[s, a] + gamma * acc)
+                        acc += ptab[pcode[s, a, k]] * V[succ[s, a, k]]
+                    new += w * (rtab[rcode[s, a]] + gamma * acc)
         d = abs(new - V[s])
         if d > residual or d != d:
             residual = d
@@ -140,15 +139,16 @@ def gauss_seidel_policy_sweep(succ, prob, rbar, terminal, gamma, policy, V):  # 
 
 
 @njit(cache=True, nogil=True)
-def gauss_seidel_first_pass(succ, prob, rbar, terminal, gamma, V):  # pragma: no cover - compiled
-    """First in-place optimality sweep, pessimistic where it can be; returns the largest change made.
+def gauss_seidel_first_pass(succ, pcode, ptab, rcode, rtab, terminal, gamma, V):  # pragma: no cover - compiled
+    """First in-place optimality sweep that never reads a not-yet-swept value; returns the largest change.
 
-    In a relabelled SSP (terminals first, then increasing distance to them), an action whose outcomes all
-    land on lower indices has an exact value under "then follow what the first pass chose", a proper
-    policy; the best such action gives the state the value of a proper policy (a lower bound for
-    maximisation) instead of the optimistic 0 that makes plain sweeps crawl along corridors. A state
-    with no such action gets an ordinary backup. Later sweeps are ordinary, so the fixed point and the
-    final residual test are those of plain value iteration.
+    States are relabelled terminals first, then by distance to them, so lower indices are already swept.
+    An action is scored as if its outcomes at indices >= s were worth V(s) itself:
+    Q~ = (rbar + gamma * sum_{t < s} p V[t]) / (1 - gamma * p_rest), exact when p_rest = 0. Reading the
+    initial 0 instead is optimistic in a maze (values are negative far from the goal) and that optimism,
+    passed down the order, then takes ~path-length sweeps to drain. A state with no action reaching a
+    lower index gets an ordinary backup. Later sweeps are ordinary, so the fixed point and the final
+    residual test are those of plain value iteration; only the starting point changes.
     """
     S, A, K = succ.shape
     residual = 0.0
@@ -156,24 +156,25 @@ def gauss_seidel_first_pass(succ, prob, rbar, terminal, gamma, V):  # pragma: no
         if terminal[s]:
             new = 0.0
         else:
-            best_done = -np.inf
+            best_low = -np.inf
             best_all = -np.inf
             for a in range(A):
-                acc = 0.0
-                done = True
+                acc_low = 0.0
+                acc_all = 0.0
+                p_low = 0.0
                 for k in range(K):
-                    p = prob[s, a, k]
-                    if p != 0.0:
-                        t = succ[s, a, k]
-                        acc += p * V[t]
-                        if t >= s:
-                            done = False
-                q = rbar[s, a] + gamma * acc
-                if q > best_all:
-                    best_all = q
-                if done and q > best_done:
-                    best_done = q
-            new = best_done if best_done > -np.inf else best_all
+                    p = ptab[pcode[s, a, k]]
+                    t = succ[s, a, k]
+                    v = p * V[t]
+                    acc_all += v
+                    if t < s:
+                        acc_low += v
+                        p_low += p
+                best_all = max(best_all, rtab[rcode[s, a]] + gamma * acc_all)
+                rest = gamma * (1.0 - p_low)
+                if p_low > 0.0 and rest < 1.0:
+                    best_low = max(best_low, (rtab[rcode[s, a]] + gamma * acc_low) / (1.0 - rest))
+            new = best_low if best_low > -np.inf else best_all
         d = abs(new - V[s])
         if d > residual or d != d:
             residual = d
@@ -182,7 +183,7 @@ def gauss_seidel_first_pass(succ, prob, rbar, terminal, gamma, V):  # pragma: no
 
 
 @njit(cache=True, nogil=True)
-def reverse_bfs_order(succ, prob, active, terminal):  # pragma: no cover - compiled
+def reverse_bfs_order(succ, pcode, ptab, active, terminal):  # pragma: no cover - compiled
     """States by increasing BFS distance to a terminal on the reverse graph (int32 (S,), new -> old).
 
     Edges are (s -> succ[s, a, k]) with prob > 0 and active[s, a]; states that reach no terminal
@@ -197,7 +198,7 @@ def reverse_bfs_order(succ, prob, active, terminal):  # pragma: no cover - compi
             if not active[s, a]:
                 continue
             for k in range(K):
-                if prob[s, a, k] != 0.0:
+                if ptab[pcode[s, a, k]] != 0.0:
                     count[succ[s, a, k] + 1] += 1
     for i in range(S):
         count[i + 1] += count[i]
@@ -210,7 +211,7 @@ def reverse_bfs_order(succ, prob, active, terminal):  # pragma: no cover - compi
             if not active[s, a]:
                 continue
             for k in range(K):
-                if prob[s, a, k] != 0.0:
+                if ptab[pcode[s, a, k]] != 0.0:
                     t = succ[s, a, k]
                     pred[fill[t]] = s
                     fill[t] += 1
@@ -240,29 +241,29 @@ def reverse_bfs_order(succ, prob, active, terminal):  # pragma: no cover - compi
 
 
 @njit(cache=True, nogil=True)
-def relabel(succ, prob, rbar, terminal, order):  # pragma: no cover - compiled
-    """The same MDP with state order[i] renamed i: (succ, prob, rbar, terminal) in one pass."""
+def relabel(succ, pcode, rcode, terminal, order):  # pragma: no cover - compiled
+    """The same MDP with state order[i] renamed i: (succ, pcode, ptab, rcode, rtab, terminal) in one pass."""
     S, A, K = succ.shape
     inv = np.empty(S, dtype=np.int32)
     for i in range(S):
         inv[order[i]] = i
     succ_r = np.empty_like(succ)
-    prob_r = np.empty_like(prob)
-    rbar_r = np.empty_like(rbar)
+    pcode_r = np.empty_like(pcode)
+    rcode_r = np.empty_like(rcode)
     term_r = np.empty_like(terminal)
     for i in range(S):
         s = order[i]
         term_r[i] = terminal[s]
         for a in range(A):
-            rbar_r[i, a] = rbar[s, a]
+            rcode_r[i, a] = rcode[s, a]
             for k in range(K):
                 succ_r[i, a, k] = inv[succ[s, a, k]]
-                prob_r[i, a, k] = prob[s, a, k]
-    return succ_r, prob_r, rbar_r, term_r
+                pcode_r[i, a, k] = pcode[s, a, k]
+    return succ_r, pcode_r, rcode_r, term_r
 
 
 @njit(cache=True, nogil=True)
-def q_table_rbar(succ, prob, rbar, terminal, gamma, V):  # pragma: no cover - compiled
+def q_table_rbar(succ, pcode, ptab, rcode, rtab, terminal, gamma, V):  # pragma: no cover - compiled
     """Q (S, A) = rbar + gamma * sum_k prob * V[succ]; terminal rows are 0."""
     S, A, K = succ.shape
     Q = np.zeros((S, A))
@@ -272,6 +273,49 @@ def q_table_rbar(succ, prob, rbar, terminal, gamma, V):  # pragma: no cover - co
         for a in range(A):
             acc = 0.0
             for k in range(K):
-                acc += prob[s, a, k] * V[succ[s, a, k]]
-            Q[s, a] = rbar[s, a] + gamma * acc
+                acc += ptab[pcode[s, a, k]] * V[succ[s, a, k]]
+            Q[s, a] = rtab[rcode[s, a]] + gamma * acc
     return Q
+
+
+@njit(cache=True, nogil=True)
+def _encode(flat, capacity):  # pragma: no cover - compiled
+    """Distinct values of flat (by bit pattern) and each element's index among them; n = -1 on overflow."""
+    bits = flat.view(np.int64)
+    slots = np.full(capacity, -1, dtype=np.int64)
+    table = np.empty(capacity // 2, dtype=np.float64)
+    table_bits = np.empty(capacity // 2, dtype=np.int64)
+    codes = np.empty(flat.size, dtype=np.int32)
+    mask = capacity - 1
+    n = 0
+    for i in range(flat.size):
+        b = bits[i]
+        h = (b * -7046029254386353131) >> 17 & mask
+        while True:
+            j = slots[h]
+            if j < 0:
+                if n == capacity // 2:
+                    return table, codes, -1
+                slots[h] = n
+                table[n] = flat[i]
+                table_bits[n] = b
+                codes[i] = n
+                n += 1
+                break
+            if table_bits[j] == b:
+                codes[i] = j
+                break
+            h = (h + 1) & mask
+    return table, codes, n
+
+
+def encode(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(codes, table) with table[codes] == values bit for bit; codes uint8/uint16/int32 by table size."""
+    flat = np.ascontiguousarray(values, dtype=np.float64).ravel()
+    table, codes, n = _encode(flat, 1 << 17)
+    if n < 0:
+        table, inverse = np.unique(flat, return_inverse=True)
+        codes, n = inverse.astype(np.int32), table.size
+    table = np.ascontiguousarray(table[:n])
+    dtype = np.uint8 if n <= 1 << 8 else np.uint16 if n <= 1 << 16 else np.int32
+    return codes.astype(dtype).reshape(values.shape), table

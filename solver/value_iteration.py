@@ -31,13 +31,27 @@ class ValueResult:
 
 @dataclass(frozen=True)
 class _Arrays:
-    """The kernels' view of an MDP: prob in float32 when that is exact, rbar = sum_k prob * reward."""
+    """The kernels' view of an MDP: prob and rbar = sum_k prob * reward as lossless codes into tables."""
 
     succ: np.ndarray
-    prob: np.ndarray
-    rbar: np.ndarray
+    pcode: np.ndarray
+    ptab: np.ndarray
+    rcode: np.ndarray
+    rtab: np.ndarray
     terminal: np.ndarray
     gamma: float
+
+    def kernel_args(self) -> tuple[np.ndarray, ...]:
+        return (self.succ, self.pcode, self.ptab, self.rcode, self.rtab, self.terminal)
+
+    def relabelled(self, order: np.ndarray) -> _Arrays:
+        succ, pcode, rcode, term = kernels.relabel(self.succ, self.pcode, self.rcode, self.terminal, order)
+        return _Arrays(succ, pcode, self.ptab, rcode, self.rtab, term, self.gamma)
+
+    def bytes_per_sweep(self) -> int:
+        """Bytes one sweep reads from the model and V, plus the V it writes."""
+        S = self.terminal.size
+        return int(self.succ.nbytes + self.pcode.nbytes + self.rcode.nbytes + self.terminal.nbytes + 16 * S)
 
 
 def _terminal_mask(mdp: SparseMDP) -> np.ndarray:
@@ -68,12 +82,9 @@ def _prepare(mdp: SparseMDP) -> _Arrays:
     if not used.all() and used.any():
         succ = np.ascontiguousarray(succ[:, :, used])
         prob = np.ascontiguousarray(prob[:, :, used])
-    # float32 halves the bytes of prob; used only when it is lossless (0.5, 1.0, 0.25... in the mazes),
-    # so answers are bit-for-bit those of the float64 sweep.
-    prob32 = prob.astype(np.float32)
-    if np.array_equal(prob32, prob):
-        prob = prob32
-    return _Arrays(succ, prob, rbar, _terminal_mask(mdp), float(mdp.gamma))
+    pcode, ptab = kernels.encode(prob)
+    rcode, rtab = kernels.encode(rbar)
+    return _Arrays(succ, pcode, ptab, rcode, rtab, _terminal_mask(mdp), float(mdp.gamma))
 
 
 def q_values(mdp: SparseMDP, V: np.ndarray) -> np.ndarray:
@@ -135,7 +146,7 @@ def value_iteration(
         V, sweeps, residual = _jacobi_optimal(arr, V, eta, max_sweeps)
     else:
         V, sweeps, residual = _gauss_seidel_optimal(arr, V, eta, max_sweeps, first_pass=V0 is None)
-    Q = kernels.q_table_rbar(arr.succ, arr.prob, arr.rbar, arr.terminal, arr.gamma, V)
+    Q = kernels.q_table_rbar(*arr.kernel_args(), arr.gamma, V)
     return ValueResult(V, Q, sweeps, residual)
 
 
@@ -143,7 +154,7 @@ def _jacobi_optimal(arr: _Arrays, V: np.ndarray, eta: float, max_sweeps: int) ->
     W = np.empty_like(V)
     residual = np.inf
     for sweep in range(1, max_sweeps + 1):
-        residual = kernels.jacobi_sweep(arr.succ, arr.prob, arr.rbar, arr.terminal, arr.gamma, V, W)
+        residual = kernels.jacobi_sweep(*arr.kernel_args(), arr.gamma, V, W)
         V, W = W, V
         if residual < eta:
             return V, sweep, residual
@@ -155,24 +166,27 @@ def _jacobi_optimal(arr: _Arrays, V: np.ndarray, eta: float, max_sweeps: int) ->
 def _gauss_seidel_optimal(
     arr: _Arrays, V: np.ndarray, eta: float, max_sweeps: int, *, first_pass: bool
 ) -> tuple[np.ndarray, int, float]:
-    S, A = arr.rbar.shape
-    order = kernels.reverse_bfs_order(arr.succ, arr.prob, np.ones((S, A), dtype=bool), arr.terminal)
-    succ, prob, rbar, term = kernels.relabel(arr.succ, arr.prob, arr.rbar, arr.terminal, order)
+    S, A = arr.rcode.shape
+    order = kernels.reverse_bfs_order(
+        arr.succ, arr.pcode, arr.ptab, np.ones((S, A), dtype=bool), arr.terminal
+    )
+    rel = arr.relabelled(order)
+    args = rel.kernel_args()
     Vr = V[order]
     W = np.empty_like(Vr)
     residual = np.inf
     sweep = 0
     while sweep < max_sweeps:
         if sweep == 0 and first_pass:
-            change = kernels.gauss_seidel_first_pass(succ, prob, rbar, term, arr.gamma, Vr)
+            change = kernels.gauss_seidel_first_pass(*args, arr.gamma, Vr)
         else:
-            change = kernels.gauss_seidel_sweep(succ, prob, rbar, term, arr.gamma, Vr)
+            change = kernels.gauss_seidel_sweep(*args, arr.gamma, Vr)
         sweep += 1
         if not np.isfinite(change):
             raise _not_converged("value iteration", sweep, change, eta, arr.gamma)
         if change < eta:
             # An in-place sweep's change is not the Bellman residual; a synchronous backup decides.
-            residual = kernels.jacobi_sweep(succ, prob, rbar, term, arr.gamma, Vr, W)
+            residual = kernels.jacobi_sweep(*args, arr.gamma, Vr, W)
             if residual < eta:
                 out = np.empty(S)
                 out[order] = W
@@ -192,7 +206,7 @@ def policy_evaluation(
     """V^pi (S,) of policy (S, A) (action probabilities per state), by sweeps until residual < eta."""
     _check_args(method, eta, max_sweeps)
     arr = _prepare(mdp)
-    S, A = arr.rbar.shape
+    S, A = arr.rcode.shape
     pi = np.ascontiguousarray(policy, dtype=np.float64)
     if pi.shape != (S, A):
         raise ValueError(f"policy has shape {pi.shape}, expected ({S}, {A})")
@@ -201,9 +215,7 @@ def policy_evaluation(
     if method == "jacobi":
         W = np.empty_like(V)
         for sweep in range(1, max_sweeps + 1):
-            residual = kernels.jacobi_policy_sweep(
-                arr.succ, arr.prob, arr.rbar, arr.terminal, arr.gamma, pi, V, W
-            )
+            residual = kernels.jacobi_policy_sweep(*arr.kernel_args(), arr.gamma, pi, V, W)
             V, W = W, V
             if residual < eta:
                 return V
@@ -212,16 +224,16 @@ def policy_evaluation(
         raise _not_converged("policy evaluation", max_sweeps, residual, eta, arr.gamma)
     # Order by distance to a terminal along the policy's own moves: for a deterministic proper policy
     # that is a topological order, and one sweep is exact.
-    order = kernels.reverse_bfs_order(arr.succ, arr.prob, pi > 0.0, arr.terminal)
-    succ, prob, rbar, term = kernels.relabel(arr.succ, arr.prob, arr.rbar, arr.terminal, order)
+    order = kernels.reverse_bfs_order(arr.succ, arr.pcode, arr.ptab, pi > 0.0, arr.terminal)
+    args = arr.relabelled(order).kernel_args()
     pi_r = np.ascontiguousarray(pi[order])
     W = np.empty_like(V)
     for sweep in range(1, max_sweeps + 1):
-        change = kernels.gauss_seidel_policy_sweep(succ, prob, rbar, term, arr.gamma, pi_r, V)
+        change = kernels.gauss_seidel_policy_sweep(*args, arr.gamma, pi_r, V)
         if not np.isfinite(change):
             raise _not_converged("policy evaluation", sweep, change, eta, arr.gamma)
         if change < eta:
-            residual = kernels.jacobi_policy_sweep(succ, prob, rbar, term, arr.gamma, pi_r, V, W)
+            residual = kernels.jacobi_policy_sweep(*args, arr.gamma, pi_r, V, W)
             if residual < eta:
                 out = np.empty(S)
                 out[order] = W
