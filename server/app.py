@@ -18,7 +18,7 @@ from starlette.concurrency import run_in_threadpool
 
 from server import db as dbmod
 from server import store
-from server.routes import pages, participant
+from server.routes import admin, admin_api, pages, participant
 from server.runtime import build_runtime, solve_all
 from server.settings import Settings
 from server import middleware
@@ -83,6 +83,8 @@ def _add_routers(app: FastAPI) -> None:
     app.include_router(pages.router)
     app.include_router(participant.router)
     # ---- admin routers (server/routes/admin*.py) go below this line ----
+    app.include_router(admin.router)
+    app.include_router(admin_api.router)
 
 
 def _add_middleware(app: FastAPI, settings: Settings) -> None:
