@@ -13,6 +13,8 @@ export const ARROW_KEYS = {
   ArrowRight: "right",
 };
 
+const SCROLL_KEYS = new Set([" ", "PageUp", "PageDown", "Home", "End"]);
+
 export class Responder {
   // onResponse({key, onset_ts, key_ts, rt_ms, early_presses}); onEarly({key, key_ts}).
   constructor({ target = window, onResponse, onEarly = () => {} }) {
@@ -67,7 +69,11 @@ export class Responder {
 
   handleKeydown(event) {
     const key = ARROW_KEYS[event.key];
-    if (!key) return;
+    if (!key) {
+      // Not a response, but the maze must not scroll away under the participant's eyes either.
+      if (SCROLL_KEYS.has(event.key)) event.preventDefault();
+      return;
+    }
     event.preventDefault();
     if (event.repeat) return;
     const keyTs = event.timeStamp;

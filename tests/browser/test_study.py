@@ -220,23 +220,22 @@ def test_arrow_keys_never_scroll_repeat_ignored_early_press_logged(
     pid = participant("keys")
     open_study(page, short_server, pid)
     driver = Driver(page)
-    while driver.current() != "maze":
-        driver.step()
+    _wait_for_test_phase(driver)
     # Make the page taller than the window, so that an unprevented arrow key would scroll it.
     page.evaluate(
         """() => { const s = document.createElement('div'); s.id = 'spacer';
                    s.style.height = '4000px'; document.body.appendChild(s); }"""
     )
     assert page.evaluate("() => document.documentElement.scrollHeight > innerHeight")
-    for key in ("ArrowDown", "ArrowDown", "ArrowRight"):
-        page.wait_for_selector(AWAITING)
-        page.keyboard.press(key)
+    driver.run_predictions(3)
     assert page.evaluate("() => [scrollX, scrollY]") == [0, 0]
 
-    # The rest needs 4 consecutive steps of one maze.
+    # The rest needs 4 consecutive steps (first..fourth) of one maze.
     session_pk = short_server.session_pk(pid)
     while True:
-        assert driver.current() == "maze"
+        if driver.current() != "maze":
+            driver.step()
+            continue
         prompt = read_prompt(page)
         n_steps = json.loads(
             short_server.query(
@@ -244,7 +243,7 @@ def test_arrow_keys_never_scroll_repeat_ignored_early_press_logged(
                 (session_pk, prompt.block, prompt.maze),
             )[0]["actions"]
         )
-        if len(n_steps) - prompt.step >= 5:
+        if len(n_steps) - prompt.step >= 4:
             break
         driver.predict()
 
