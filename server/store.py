@@ -435,16 +435,19 @@ def _idempotent(
 
     def existing() -> Ack | None:
         row = by_client_id()
-        if row is not None:
-            if row.session_id == sess.id and stored_hash(row) == h:
-                return Ack(row.client_id, iso(row.received_at))
-            raise _conflict(db, sess, endpoint, natural_key, client_id, payload,
-                            "this client_id is already stored with another payload")
-        row = by_natural_key() if by_natural_key else None
-        if row is not None:
-            raise _conflict(db, sess, endpoint, natural_key, client_id, payload,
-                            f"another response is already stored for {natural_key}")
-        return None
+        if row is None and by_natural_key is not None:
+            # Under READ COMMITTED a concurrent retry can commit between the two lookups, so the
+            # row found by natural key may be this very submission: compare its client_id too.
+            row = by_natural_key()
+            if row is not None and row.client_id != client_id:
+                raise _conflict(db, sess, endpoint, natural_key, client_id, payload,
+                                f"another response is already stored for {natural_key}")
+        if row is None:
+            return None
+        if row.session_id == sess.id and stored_hash(row) == h:
+            return Ack(row.client_id, iso(row.received_at))
+        raise _conflict(db, sess, endpoint, natural_key, client_id, payload,
+                        "this client_id is already stored with another payload")
 
     ack = existing()
     if ack is not None:
