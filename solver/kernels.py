@@ -48,10 +48,10 @@ def q_table(succ, prob, reward, terminal, gamma, V):  # pragma: no cover - compi
     return Q
 
 
-@njit(cache=True, nogil=True)
-def jacobi_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out):  # pragma: no cover - compiled
-    """One synchronous optimality sweep V_out <- max_a Q(V); returns max |V_out - V|."""
-    S, A, K = succ.shape
+@njit(inline="always")
+def _jacobi_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, A, K):  # pragma: no cover - compiled
+
+    S = succ.shape[0]
     residual = 0.0
     for s in range(S):
         if terminal[s]:
@@ -71,9 +71,21 @@ def jacobi_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out):  # 
 
 
 @njit(cache=True, nogil=True)
-def jacobi_policy_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out):  # pragma: no cover
-    """One synchronous evaluation sweep V_out <- sum_a policy * Q(V); returns max |V_out - V|."""
-    S, A, K = succ.shape
+def jacobi_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out):  # pragma: no cover - compiled
+    """One synchronous optimality sweep V_out <- max_a Q(V); returns max |V_out - V|."""
+    A, K = succ.shape[1], succ.shape[2]
+    # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
+    if A == 4 and K == 2:
+        return _jacobi_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, 4, 2)
+    if A == 4 and K == 1:
+        return _jacobi_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, 4, 1)
+    return _jacobi_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, A, K)
+
+
+@njit(inline="always")
+def _jacobi_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, A, K):  # pragma: no cover - compiled
+
+    S = succ.shape[0]
     residual = 0.0
     for s in range(S):
         if terminal[s]:
@@ -95,9 +107,21 @@ def jacobi_policy_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy,
 
 
 @njit(cache=True, nogil=True)
-def gauss_seidel_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, V):  # pragma: no cover - compiled
-    """One in-place optimality sweep in index order; returns the largest change made."""
-    S, A, K = succ.shape
+def jacobi_policy_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out):  # pragma: no cover - compiled
+    """One synchronous evaluation sweep V_out <- sum_a policy * Q(V); returns max |V_out - V|."""
+    A, K = succ.shape[1], succ.shape[2]
+    # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
+    if A == 4 and K == 2:
+        return _jacobi_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, 4, 2)
+    if A == 4 and K == 1:
+        return _jacobi_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, 4, 1)
+    return _jacobi_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, A, K)
+
+
+@njit(inline="always")
+def _gauss_seidel_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, A, K):  # pragma: no cover - compiled
+
+    S = succ.shape[0]
     residual = 0.0
     for s in range(S):
         if terminal[s]:
@@ -117,9 +141,21 @@ def gauss_seidel_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, V):  # p
 
 
 @njit(cache=True, nogil=True)
-def gauss_seidel_policy_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V):  # pragma: no cover
-    """One in-place evaluation sweep in index order; returns the largest change made."""
-    S, A, K = succ.shape
+def gauss_seidel_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, V):  # pragma: no cover - compiled
+    """One in-place optimality sweep in index order; returns the largest change made."""
+    A, K = succ.shape[1], succ.shape[2]
+    # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
+    if A == 4 and K == 2:
+        return _gauss_seidel_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, 4, 2)
+    if A == 4 and K == 1:
+        return _gauss_seidel_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, 4, 1)
+    return _gauss_seidel_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, A, K)
+
+
+@njit(inline="always")
+def _gauss_seidel_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, A, K):  # pragma: no cover - compiled
+
+    S = succ.shape[0]
     residual = 0.0
     for s in range(S):
         new = 0.0
@@ -136,6 +172,18 @@ def gauss_seidel_policy_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, p
             residual = d
         V[s] = new
     return residual
+
+
+@njit(cache=True, nogil=True)
+def gauss_seidel_policy_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V):  # pragma: no cover - compiled
+    """One in-place evaluation sweep in index order; returns the largest change made."""
+    A, K = succ.shape[1], succ.shape[2]
+    # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
+    if A == 4 and K == 2:
+        return _gauss_seidel_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, 4, 2)
+    if A == 4 and K == 1:
+        return _gauss_seidel_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, 4, 1)
+    return _gauss_seidel_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, A, K)
 
 
 @njit(cache=True, nogil=True)

@@ -1,0 +1,283 @@
+"""Value-iteration benchmark: this solver side by side with pymdptoolbox on two maze families.
+
+    .venv/bin/python benchmarks/solver_bench.py            # sides 32, 100, 316, 1000 (several minutes)
+    .venv/bin/python benchmarks/solver_bench.py --quick    # sides 32, 100, 316, fewer repeats (< 1 min)
+
+Prints, per family and side: states, sweeps, ms per sweep, total seconds, the peer's figures, the ratio
+per sweep, and the share of this machine's single-core read bandwidth measured in the same run; then the
+whole predictability pipeline (observer VI, psi, pred_action pOAMDP, three policy evaluations) per
+family. Figures are medians of several runs: the machine is a shared 2-core box.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import mdptoolbox  # noqa: E402
+import mdptoolbox.mdp  # noqa: E402
+import mdptoolbox.util  # noqa: E402
+
+from benchmarks.maze_families import family_mdp  # noqa: E402
+from solver import kernels  # noqa: E402
+from solver.errors import NotConvergedError  # noqa: E402
+from solver.sparse import SparseMDP  # noqa: E402
+from solver.value_iteration import _prepare, policy_evaluation, value_iteration  # noqa: E402
+
+ETA = 1e-6
+EPSILON = 1e-3
+# Where the toolbox's own validity check (dense S x S per action) still fits comfortably.
+SHIPPED_MAX_STATES = 7_000
+# Values of two solvers that both stop at residual < eta differ by up to eta x (steps to the goal).
+ANSWER_TOL = 1e-4
+
+
+def median_time(fn: Callable[[], object], repeats: int) -> tuple[float, object]:
+    times, out = [], None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), out
+
+
+def read_bandwidth(gib: float, repeats: int) -> float:
+    """Bytes per second numpy reads summing a gib-GiB float64 array on one core (median)."""
+    a = np.ones(int(gib * 2**30) // 8)
+    a.sum()
+    t, _ = median_time(a.sum, repeats)
+    return a.nbytes / t
+
+
+def to_toolbox(mdp: SparseMDP) -> tuple[list[sp.csr_matrix], np.ndarray]:
+    """pymdptoolbox's form: A sparse S x S matrices and R (S, A); terminals become 0-reward self-loops."""
+    S, A, K = mdp.succ.shape
+    rows = np.repeat(np.arange(S), K)
+    term = mdp.terminal
+    P = []
+    for a in range(A):
+        succ = mdp.succ[:, a, :].copy()
+        prob = mdp.prob[:, a, :].copy()
+        succ[term] = np.arange(S)[term, None]
+        prob[term] = 0.0
+        prob[term, 0] = 1.0
+        m = sp.csr_matrix((prob.ravel(), (rows, succ.ravel())), shape=(S, S))
+        m.eliminate_zeros()
+        P.append(m)
+    R = np.einsum("sak,sak->sa", mdp.prob, mdp.reward)
+    R[term] = 0.0
+    return P, R
+
+
+def build_peer(P: list, R: np.ndarray, *, checked: bool) -> mdptoolbox.mdp.ValueIteration:
+    """The toolbox's ValueIteration object, with its validity check or with the check skipped."""
+    quiet = contextlib.redirect_stdout(io.StringIO())  # it prints a warning for discount 1
+    if checked:
+        with quiet:
+            return mdptoolbox.mdp.ValueIteration(P, R, 1.0, epsilon=ETA)
+    original = mdptoolbox.util.check
+    mdptoolbox.util.check = lambda P, R: None
+    try:
+        with quiet:
+            return mdptoolbox.mdp.ValueIteration(P, R, 1.0, epsilon=ETA)
+    finally:
+        mdptoolbox.util.check = original
+
+
+def peer_loop(vi, V: np.ndarray, max_sweeps: int, budget_s: float) -> tuple[np.ndarray, int, bool]:
+    """The toolbox's run() loop with our stopping rule (max |V_k+1 - V_k| < eta instead of its span)."""
+    t0 = time.perf_counter()
+    for sweep in range(1, max_sweeps + 1):
+        Vprev = V.copy()
+        _, V = vi._bellmanOperator(V)
+        if np.max(np.abs(V - Vprev)) < ETA:
+            return V, sweep, True
+        if time.perf_counter() - t0 > budget_s:
+            break
+    return V, sweep, False
+
+
+def peer_sweep_seconds(vi, n: int, repeats: int) -> float:
+    V = np.zeros(vi.S)
+    t, _ = median_time(lambda: peer_loop(vi, V, n, np.inf), repeats)
+    return t / n
+
+
+def our_sweep_seconds(mdp: SparseMDP, n: int, repeats: int) -> tuple[float, int]:
+    arr = _prepare(mdp)
+    V, W = np.zeros(mdp.n_states), np.empty(mdp.n_states)
+    args = arr.kernel_args()
+
+    def sweeps() -> None:
+        nonlocal V, W
+        for _ in range(n):
+            kernels.jacobi_sweep(*args, arr.gamma, V, W)
+            V, W = W, V
+
+    t, _ = median_time(sweeps, repeats)
+    return t / n, arr.bytes_per_sweep()
+
+
+def psi_sets(Q: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """psi (S, A): the epsilon-optimal actions Q >= V - 2 epsilon."""
+    return Q >= V[:, None] - 2 * EPSILON
+
+
+def uniform(psi: np.ndarray) -> np.ndarray:
+    return psi / psi.sum(axis=1, keepdims=True)
+
+
+def pipeline(mdp: SparseMDP) -> dict[str, float]:
+    """Observer MDP, psi, action-predictability pOAMDP, and err_p of mdp_s, mdp_b(urdl), pred_action."""
+    times: dict[str, float] = {}
+    t = time.perf_counter()
+    obs = value_iteration(mdp, eta=ETA)
+    times["observer"] = time.perf_counter() - t
+    t = time.perf_counter()
+    psi = psi_sets(obs.Q, obs.V)
+    mdp_s = uniform(psi)
+    # R_pred(s, a, s') = pred(a | s) - 1, with the observer predicting uniformly over psi; 0 in terminals
+    r_pred = np.repeat((mdp_s - 1.0)[:, :, None], mdp.succ.shape[2], axis=2)
+    r_pred[mdp.terminal] = 0.0
+    pomdp = mdp.with_reward(r_pred, gamma=1.0)
+    times["psi+reward"] = time.perf_counter() - t
+    t = time.perf_counter()
+    pred = value_iteration(pomdp, eta=ETA)
+    times["pOAMDP"] = time.perf_counter() - t
+    mdp_b = np.eye(mdp.n_actions)[np.argmax(psi, axis=1)]  # first psi action in the order u, r, d, l
+    policies = {"mdp_s": mdp_s, "mdp_b": mdp_b, "pred_action": uniform(psi_sets(pred.Q, pred.V))}
+    t = time.perf_counter()
+    for name, policy in policies.items():
+        V = policy_evaluation(pomdp, policy, eta=ETA)
+        times[f"err_p {name}"] = float(-V.min())
+    times["evaluate x3"] = time.perf_counter() - t
+    times["sweeps observer"] = obs.sweeps
+    times["sweeps pOAMDP"] = pred.sweeps
+    times["total"] = sum(times[k] for k in ("observer", "psi+reward", "pOAMDP", "evaluate x3"))
+    return times
+
+
+def jit_warmup() -> tuple[float, str]:
+    """Seconds of the first calls (numba compile, or load from its on-disk cache), kept out of timings."""
+    t = time.perf_counter()
+    mdp = family_mdp("rooms", 12)
+    res = value_iteration(mdp, eta=ETA)
+    value_iteration(mdp, eta=ETA, method="jacobi")
+    policy_evaluation(mdp, uniform(psi_sets(res.Q, res.V)), eta=ETA)
+    policy_evaluation(mdp, uniform(psi_sets(res.Q, res.V)), eta=ETA, method="jacobi")
+    seconds = time.perf_counter() - t
+    hits = sum(sum(k.stats.cache_hits.values()) for k in (kernels.jacobi_sweep, kernels.gauss_seidel_sweep))
+    return seconds, "loaded from numba's cache" if hits else "compiled"
+
+
+def fmt(x: float | None, spec: str = ".2f") -> str:
+    return "—" if x is None else format(x, spec)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="sides 32, 100, 316; fewer repeats")
+    ap.add_argument("--sides", type=int, nargs="*", help="override the sides")
+    ap.add_argument("--families", nargs="*", default=["rooms", "perfect"])
+    args = ap.parse_args(argv)
+    sides = args.sides or ([32, 100, 316] if args.quick else [32, 100, 316, 1000])
+    repeats = 3 if args.quick else 5
+    peer_budget = 5.0 if args.quick else 90.0  # seconds the peer may take to converge from 0
+    jacobi_budget = 3.0 if args.quick else 60.0
+
+    warm, how = jit_warmup()
+    bw = read_bandwidth(0.5 if args.quick else 1.5, repeats)
+    print(f"# solver benchmark  (eta = {ETA:g}, epsilon = {EPSILON:g}; medians of {repeats} runs)")
+    print(f"JIT warm-up: {warm:.2f} s ({how}), excluded from every figure below")
+    print(f"single-core read bandwidth (numpy sum): {bw / 1e9:.1f} GB/s\n")
+    head = (
+        "| family | side | states | ours ms/sweep | % read bw | peer ms/sweep | peer % bw | ratio "
+        "| ours auto sweeps | auto s | ours Jacobi sweeps | Jacobi s | peer sweeps | peer s "
+        "| shipped build s | max abs dV | answers |"
+    )
+    print(head)
+    print("|" + "---|" * (head.count("|") - 1))
+    pipelines = []
+    for family in args.families:
+        for side in sides:
+            mdp = family_mdp(family, side)
+            S = mdp.n_states
+            n = max(5, min(200, int(2e6 // S)))
+            P, R = to_toolbox(mdp)
+            shipped_s = None
+            if S <= (1_000 if args.quick else SHIPPED_MAX_STATES):
+                shipped_s, _ = median_time(lambda: build_peer(P, R, checked=True), 1)
+            vi = build_peer(P, R, checked=False)
+            # Interleave ours and the peer's so machine noise hits both alike.
+            ours_t, nbytes, peer_t = [], 0, []
+            for _ in range(repeats):
+                t, nbytes = our_sweep_seconds(mdp, n, 1)
+                ours_t.append(t)
+                peer_t.append(peer_sweep_seconds(vi, max(2, n // 4), 1))
+            ours, peer = statistics.median(ours_t), statistics.median(peer_t)
+            peer_bytes = sum(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in P)
+            peer_bytes += R.nbytes + 8 * S * (len(P) + 3)
+            auto_s, res = median_time(lambda: value_iteration(mdp, eta=ETA), repeats)
+            cap = max(10, int(jacobi_budget / max(ours, 1e-9)))
+            try:
+                jac_s, jac = median_time(
+                    lambda: value_iteration(mdp, eta=ETA, method="jacobi", max_sweeps=cap), 1
+                )
+                jac_sweeps = str(jac.sweeps)
+                diff_j = float(np.max(np.abs(jac.V - res.V)))
+            except NotConvergedError:
+                jac_s, jac_sweeps, diff_j = None, f"> {cap}", 0.0
+            V_peer, peer_sweeps, converged = peer_loop(vi, np.zeros(S), 10**7, peer_budget)
+            if converged:
+                peer_sweeps_s = str(peer_sweeps)
+                peer_total, _ = median_time(lambda: peer_loop(vi, np.zeros(S), 10**7, np.inf), 1)
+                how_checked = "equal"
+            else:
+                # Too slow to finish here: start it from our answer, it must stop at once, unchanged.
+                peer_total, peer_sweeps_s = None, f"> {peer_sweeps}"
+                V_peer, k, ok = peer_loop(vi, res.V.copy(), 50, np.inf)
+                how_checked = f"peer fixed point ({k} sweeps)" if ok else "PEER DID NOT ACCEPT"
+            diff = max(float(np.max(np.abs(V_peer - res.V))), diff_j)
+            peer_greedy = vi._bellmanOperator(V_peer)[0]
+            in_psi = psi_sets(res.Q, res.V)[np.arange(S), peer_greedy].all()
+            ok = diff <= ANSWER_TOL and in_psi
+            answers = how_checked + ("" if ok else f" MISMATCH (policy in psi: {in_psi})")
+            print(
+                f"| {family} | {side} | {S} | {ours * 1e3:.3f} | {100 * nbytes / ours / bw:.0f}% "
+                f"| {peer * 1e3:.3f} | {100 * peer_bytes / peer / bw:.0f}% | {peer / ours:.1f}x "
+                f"| {res.sweeps} | {auto_s:.3f} | {jac_sweeps} | {fmt(jac_s, '.2f')} "
+                f"| {peer_sweeps_s} | {fmt(peer_total, '.2f')} | {fmt(shipped_s, '.2f')} "
+                f"| {diff:.1e} | {answers} |",
+                flush=True,
+            )
+            if side == max(sides):
+                pipelines.append((family, side, S, mdp))
+    print("\n## pipeline (observer VI, psi, pred_action pOAMDP, evaluate mdp_s, mdp_b, pred_action)\n")
+    for family, side, S, mdp in pipelines:
+        runs = [pipeline(mdp) for _ in range(max(1, repeats - 2))]
+        med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+        parts = ", ".join(
+            f"{k} {med[k]:.2f} s" for k in ("observer", "psi+reward", "pOAMDP", "evaluate x3")
+        )
+        print(
+            f"{family} {side}x{side} ({S} states): total {med['total']:.2f} s  [{parts}; sweeps "
+            f"observer {med['sweeps observer']:.0f}, pOAMDP {med['sweeps pOAMDP']:.0f}; worst err_p "
+            f"mdp_s {med['err_p mdp_s']:.3f}, mdp_b {med['err_p mdp_b']:.3f}, "
+            f"pred_action {med['err_p pred_action']:.3f}; median of {len(runs)}]",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
