@@ -236,8 +236,12 @@ async function runFlow(state) {
   return finish();
 }
 
+let completionAttempts = 0;
+const MAX_COMPLETION_ATTEMPTS = 3;
+
 async function finish() {
   where = { block: null, maze_position: null, step: null };
+  completionAttempts += 1;
   if (outbox.pending > 0) waitingScreen(app, { text: "Saving your answers… please keep this page open." });
   await outbox.drained();
   waitingScreen(app, { text: "Finishing…" });
@@ -246,6 +250,12 @@ async function finish() {
     // Something is missing on the server (e.g. a refused answer): rebuild from its state.
     const state = await getJson("/api/session");
     if (state.status === "completed") return showCompletion(state.completion_code, state.redirect_url);
+    if (completionAttempts >= MAX_COMPLETION_ATTEMPTS) {
+      // The server keeps refusing although nothing is left to ask: do not loop, say so.
+      console.error("completion refused", result.data);
+      errorScreen(app, { text: "Your answers are saved, but the study could not be closed. Please contact the researcher." });
+      return undefined;
+    }
     return runFlow(state);
   }
   if (!result.ok) throw new Error(`completion refused (${result.status})`);

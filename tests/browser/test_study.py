@@ -64,13 +64,25 @@ def check_completed(server: Any, pid: str, driver: Driver) -> None:
     assert status[0]["completion_code"]
 
 
+CSP_WATCH = """
+window.__cspViolations = [];
+document.addEventListener('securitypolicyviolation',
+  (e) => window.__cspViolations.push(e.violatedDirective + ' ' + e.blockedURI));
+"""
+
+
 def test_whole_short_study_with_the_keyboard(page: Any, short_server: Any) -> None:
     pid = participant("full-short")
+    page.add_init_script(script=CSP_WATCH)
     open_study(page, short_server, pid)
     driver = Driver(page)
     assert driver.run_until() == "complete"
     code = page.text_content("[data-testid=complete]")
     assert code and code.strip()
+    assert page.get_attribute("[data-testid=progress]", "aria-valuenow") == "100"
+    assert page.evaluate("() => window.__cspViolations") == []
+    csp = page.evaluate("""async () => (await fetch('/')).headers.get('content-security-policy')""")
+    assert csp and "script-src 'self'" in csp
     for needed in ("consent-accept", "continue", "maze", "questionnaire", "age"):
         assert needed in driver.screens
     page.wait_for_selector("[data-testid=saving]", state="hidden")
