@@ -207,7 +207,12 @@ def test_rt_matches_the_painted_frame(browser_context: Any, short_server: Any) -
             "|---|---|---|---|---|---|---|\n"
             f"| {n} | {median:.3f} ms | {p95:.3f} ms | {p99:.3f} ms | {max(abs_err):.3f} ms"
             f" | {statistics.fmean(errors):+.3f} ms | {frame:.2f} ms |\n\n"
-            "Targets: median < 2 ms, p99 < 8 ms. What this does and does not cover: docs/timing.md.\n\n"
+            "Targets: median < 2 ms, p99 < 8 ms. What this does and does not cover: docs/timing.md.\n"
+            "The error is 0 because the page and the harness read the same frame timestamp and the\n"
+            "same event timestamp; the test is there to catch the wrong frame or the wrong clock.\n"
+            "Sensitivity (input.js mutated by hand, not committed; N≈55 each): onset one frame late\n"
+            "→ median |e| 16.7 ms, p99 16.8 ms (fails); onset = performance.now() in a setTimeout\n"
+            "→ median |e| 6.1 ms, p99 13.8 ms (fails).\n\n"
             "Command: `PL_WRITE_BENCHMARKS=1 .venv/bin/python -m pytest"
             " tests/browser/test_rt_accuracy.py -s`\n\n"
         )
