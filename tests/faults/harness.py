@@ -1,0 +1,287 @@
+"""A real uvicorn server in a subprocess, and participants that drive the API of docs/api.md.
+
+Everything targets 127.0.0.1 only; every loop here is bounded in count and in time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[2]
+ADMIN_TOKEN = "fault-test-admin-token-0123456789abcdef"
+ADMIN_PASSWORD = "fault-test-admin-password-0123456789"
+SHORT_CONFIG = ROOT / "study_configs" / "short.toml"
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def study_config() -> Path:
+    return SHORT_CONFIG if SHORT_CONFIG.exists() else ROOT / "study_configs" / "paper.toml"
+
+
+class LiveServer:
+    """`python -m server` on 127.0.0.1:<port>, started, SIGKILLed and restarted at will."""
+
+    def __init__(
+        self,
+        data_dir: Path,
+        database_url: str | None = None,
+        *,
+        config: Path | None = None,
+        extra_env: dict[str, str] | None = None,
+    ) -> None:
+        self.data_dir = data_dir
+        self.database_url = database_url or f"sqlite:///{data_dir / 'study.sqlite3'}"
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.config = config or study_config()
+        self.extra_env = extra_env or {}
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.log_path = data_dir / "server.log"
+        self.starts = 0
+
+    @property
+    def sqlite_path(self) -> Path:
+        return Path(self.database_url.removeprefix("sqlite:///"))
+
+    def env(self) -> dict[str, str]:
+        env = dict(os.environ)
+        env.update(
+            APP_DATABASE_URL=self.database_url,
+            APP_STUDY_CONFIG=str(self.config),
+            APP_DATA_DIR=str(self.data_dir),
+            APP_ADMIN_PASSWORD=ADMIN_PASSWORD,
+            APP_ADMIN_TOKEN=ADMIN_TOKEN,
+            APP_SECRET_KEY="fault-test-secret-key-" + "k" * 40,
+            APP_DEBUG="0",
+        )
+        env.update(self.extra_env)
+        return env
+
+    def start(self, timeout: float = 120.0) -> None:
+        assert self.proc is None
+        log = open(self.log_path, "ab")  # noqa: SIM115 - owned by the child's lifetime
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "server", "--host", "127.0.0.1", "--port", str(self.port)],
+            cwd=ROOT,
+            env=self.env(),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        log.close()
+        self.starts += 1
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"server exited with {self.proc.returncode}: {self.tail()}")
+            try:
+                if httpx.get(self.url + "/healthz", timeout=1.0).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.05)
+        self.stop()
+        raise RuntimeError(f"server did not answer /healthz in {timeout} s: {self.tail()}")
+
+    def kill(self) -> None:
+        """SIGKILL: no shutdown handler, no final commit, as in a crash."""
+        if self.proc is not None:
+            self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait(timeout=30)
+            self.proc = None
+
+    def stop(self) -> None:
+        if self.proc is not None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=15)
+            self.proc = None
+
+    def tail(self, n: int = 4000) -> str:
+        try:
+            return self.log_path.read_text(errors="replace")[-n:]
+        except OSError:
+            return ""
+
+    def __enter__(self) -> LiveServer:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+# --- participants -------------------------------------------------------------------------------
+
+KEYS = ("up", "down", "left", "right")
+
+
+@dataclass
+class Response:
+    """One prediction as the browser's outbox holds it: its payload never changes across retries."""
+
+    payload: dict[str, Any]
+    acked: dict[str, Any] | None = None
+    attempts: int = 0
+
+
+@dataclass
+class Participant:
+    external_id: str
+    cookies: httpx.Cookies = field(default_factory=httpx.Cookies)
+    trials: list[dict[str, Any]] = field(default_factory=list)
+
+
+def prediction_payload(trial: dict[str, Any], step: int, rng: random.Random) -> dict[str, Any]:
+    onset = rng.uniform(1000.0, 10_000_000.0)
+    rt = rng.uniform(150.0, 1500.0)
+    return {
+        "client_id": str(uuid.uuid4()),
+        "block": trial["block"],
+        "maze_position": trial["maze_position"],
+        "step": step,
+        "key": rng.choice(KEYS),
+        "rt_ms": rt,
+        "onset_ts": onset,
+        "key_ts": onset + rt,
+        "time_origin": 1.7e12 + rng.uniform(0, 1e9),
+        "early_presses": 0,
+    }
+
+
+def pending_steps(participant: Participant) -> list[tuple[dict[str, Any], int]]:
+    """(trial, step) of every step the server has not stored, in the study's order."""
+    todo = []
+    for trial in participant.trials:
+        answered = set(trial.get("answered", []))
+        n_steps = len(trial["actions"])
+        todo += [(trial, s) for s in range(n_steps) if s not in answered]
+    return todo
+
+
+class Unavailable(Exception):
+    """The server could not be reached or did not answer (retry later, same payload)."""
+
+
+async def call(
+    client: httpx.AsyncClient,
+    method: str,
+    path: str,
+    *,
+    cookies: httpx.Cookies | None = None,
+    json: Any = None,
+    headers: dict[str, str] | None = None,
+) -> httpx.Response:
+    try:
+        response = await client.request(method, path, cookies=cookies, json=json, headers=headers)
+    except (httpx.TransportError, httpx.TimeoutException) as exc:
+        raise Unavailable(str(exc)) from exc
+    if response.status_code in (502, 503, 504):
+        raise Unavailable(str(response.status_code))
+    return response
+
+
+async def with_retries(
+    make_call: Any, *, deadline: float, backoff: float = 0.02, max_backoff: float = 0.5
+) -> httpx.Response:
+    """Retry `make_call()` on Unavailable with capped exponential backoff until `deadline`."""
+    delay = backoff
+    while True:
+        try:
+            return await make_call()
+        except Unavailable:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(delay)
+            delay = min(delay * 2, max_backoff)
+
+
+async def join(client: httpx.AsyncClient, external_id: str, *, deadline: float) -> Participant:
+    """Enter as `?participant=ID`, consent, and read the trials (the server is the truth)."""
+    participant = Participant(external_id)
+
+    await with_retries(lambda: _enter(client, participant), deadline=deadline)
+    await refresh(client, participant, deadline=deadline)
+    consent = await with_retries(
+        lambda: call(client, "POST", "/api/consent", cookies=participant.cookies, json={}),
+        deadline=deadline,
+    )
+    assert consent.status_code == 200, consent.text
+    return participant
+
+
+async def _enter(client: httpx.AsyncClient, participant: Participant) -> httpx.Response:
+    try:
+        response = await client.get("/", params={"participant": participant.external_id})
+    except (httpx.TransportError, httpx.TimeoutException) as exc:
+        raise Unavailable(str(exc)) from exc
+    if response.status_code != 200:
+        raise Unavailable(f"entry {response.status_code}")
+    token = response.cookies.get("pl_session")
+    assert token, "no pl_session cookie at entry"
+    participant.cookies = httpx.Cookies()
+    participant.cookies.set("pl_session", token)
+    return response
+
+
+async def refresh(client: httpx.AsyncClient, participant: Participant, *, deadline: float) -> None:
+    response = await with_retries(
+        lambda: call(client, "GET", "/api/session", cookies=participant.cookies), deadline=deadline
+    )
+    assert response.status_code == 200, response.text
+    participant.trials = response.json()["trials"]
+
+
+async def send_until_acked(
+    client: httpx.AsyncClient,
+    participant: Participant,
+    response: Response,
+    *,
+    deadline: float,
+    headers: dict[str, str] | None = None,
+) -> None:
+    """POST the same payload until acknowledged (200), as the browser's outbox does."""
+
+    async def post() -> httpx.Response:
+        response.attempts += 1
+        return await call(
+            client,
+            "POST",
+            "/api/predictions",
+            cookies=participant.cookies,
+            json=response.payload,
+            headers=headers,
+        )
+
+    answer = await with_retries(post, deadline=deadline)
+    assert answer.status_code == 200, f"{answer.status_code} {answer.text}"
+    body = answer.json()
+    assert body["client_id"] == response.payload["client_id"]
+    response.acked = body
+
+
+def make_client(
+    base_url: str, *, keepalive: bool = True, timeout: float = 10.0
+) -> httpx.AsyncClient:
+    limits = httpx.Limits(max_connections=100, max_keepalive_connections=20 if keepalive else 0)
+    return httpx.AsyncClient(base_url=base_url, timeout=timeout, limits=limits)
