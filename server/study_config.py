@@ -8,6 +8,7 @@ Every error names the file, the table/key and what is wrong.
 from __future__ import annotations
 
 import hashlib
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -85,10 +86,10 @@ class Questionnaire(_Strict):
     @model_validator(mode="after")
     def _check(self) -> Questionnaire:
         if len(self.likert_labels) != 7:
-            raise ValueError(f"likert_labels needs 7 labels (a 7-point scale), got {len(self.likert_labels)}")
+            raise ValueError(f"likert_labels: 7 labels needed (a 7-point scale), got {len(self.likert_labels)}")
         names = [i.name for i in self.items]
         if sorted(names) != ["anticipation", "logic", "surprise"]:
-            raise ValueError(f"items must be anticipation, logic, surprise (each once), got {names}")
+            raise ValueError(f"items: anticipation, logic, surprise needed (each once), got {names}")
         return self
 
 
@@ -103,10 +104,10 @@ class Final(_Strict):
     @model_validator(mode="after")
     def _check(self) -> Final:
         if self.age_min > self.age_max:
-            raise ValueError(f"age_min {self.age_min} > age_max {self.age_max}")
+            raise ValueError(f"age_min: {self.age_min} > age_max {self.age_max}")
         values = [g.value for g in self.genders]
         if not values or len(set(values)) != len(values):
-            raise ValueError(f"genders must be non-empty with distinct values, got {values}")
+            raise ValueError(f"genders: non-empty with distinct values needed, got {values}")
         return self
 
 
@@ -249,7 +250,12 @@ def load_config(path: Path | str) -> LoadedConfig:
         err = e.errors()[0]
         more = f" (and {e.error_count() - 1} more)" if e.error_count() > 1 else ""
         msg = err["msg"].removeprefix("Value error, ")
-        raise ConfigError(path, _loc(err["loc"]), f"{msg}{more}") from e
+        key = _loc(err["loc"])
+        # A model validator's message starts with the key it is about: move it into the location.
+        m = re.match(r"^([a-z_]+(?:\.[a-z_]+)*(?:\[\d+\])?): (.*)$", msg, re.S)
+        if m:
+            key, msg = f"{key}.{m.group(1)}" if key else m.group(1), m.group(2)
+        raise ConfigError(path, key, f"{msg}{more}") from e
     study = config.study
 
     grids: dict[str, Grid] = {}
