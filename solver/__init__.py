@@ -10,7 +10,7 @@ Public API (the server and the command line use only these names):
 """
 
 from solver.errors import IllDefinedProblemError, LayoutError, NotConvergedError, SolverError
-from solver.evaluation import PolicySolution, Trajectory, policy_table, solve_policy
+from solver.evaluation import PolicySolution, Trajectory, policy_table, solve_policies, solve_policy
 from solver.grid import Grid, parse_grid
 from solver.sparse import ACTIONS
 
@@ -25,5 +25,6 @@ __all__ = [
     "Trajectory",
     "parse_grid",
     "policy_table",
+    "solve_policies",
     "solve_policy",
 ]

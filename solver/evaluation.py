@@ -5,10 +5,12 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 
+from solver.errors import NotConvergedError
 from solver.grid import Grid, parse_grid
 from solver.models import GridModel, build_model
 from solver.policies import (
@@ -18,65 +20,42 @@ from solver.policies import (
     compute_policy,
     parse_order,
     prediction_reward,
+    reachable_from,
+    reaches_terminal,
+    solve_values,
 )
 from solver.sparse import ACTIONS, SparseMDP
 from solver.value_iteration import policy_evaluation
 
-# Dense linear solves are exact and fast for the paper's grids; above this, iterate.
-DENSE_LIMIT = 2000
-EVAL_ETA = 1e-11
+EVAL_ETA = 1e-12
+VISIT_TOL = 1e-13
 DEFAULT_ORDERS: tuple[str, ...] = ("urdl", "rudl", "drul", "lurd")  # as study_configs/paper.toml
 TABLE_POLICIES: tuple[str, ...] = ("mdp_s", "mdp_b", "pred_action")
 
 
-def _transition_matrix(mdp: SparseMDP, policy: np.ndarray) -> np.ndarray:
-    """Dense P_pi (S, S) with terminal rows zeroed (absorbing states contribute nothing)."""
-    S = mdp.n_states
-    P = np.zeros((S, S))
-    w = policy[:, :, None] * mdp.prob
-    rows = np.broadcast_to(np.arange(S)[:, None, None], w.shape)
-    np.add.at(P, (rows.ravel(), mdp.succ.ravel()), w.ravel())
-    if mdp.terminal.size:
-        P[mdp.terminal] = 0.0
-    return P
+def start_value(mdp: SparseMDP, policy: np.ndarray, start: int, reward: np.ndarray) -> float:
+    """V^pi(start) under reward (S, A, K), discounting with mdp.gamma (policy proper if gamma = 1).
 
-
-def policy_values(mdp: SparseMDP, policy: np.ndarray, rewards: Sequence[np.ndarray]) -> list[np.ndarray]:
-    """V^pi (S,) of policy (S, A) for each reward (S, A, K), discounting with mdp.gamma.
-
-    The policy must be proper when gamma = 1 (check_proper): otherwise the system is singular.
+    The policy's support is acyclic on the paper's mazes, so Gauss-Seidel sweeps are exact after a
+    sweep or two; EVAL_ETA makes the rest negligible against the tests' 1e-6.
     """
+    return float(
+        policy_evaluation(mdp.with_reward(np.ascontiguousarray(reward)), policy, eta=EVAL_ETA)[
+            start
+        ]
+    )
+
+
+def expected_visits(
+    mdp: SparseMDP, policy: np.ndarray, start: int, max_sweeps: int = 1_000_000
+) -> np.ndarray:
+    """Expected visits (S,) of each state from start (discounted by mdp.gamma; a terminal counts 1
+    per arrival): the occupancy v = e0 + gamma P^T v, propagated forward until the mass left < 1e-13."""
     S = mdp.n_states
-    if S <= DENSE_LIMIT:
-        P = _transition_matrix(mdp, policy)
-        r = np.stack([np.einsum("sa,sak,sak->s", policy, mdp.prob, R) for R in rewards], axis=1)
-        if mdp.terminal.size:
-            r[mdp.terminal] = 0.0
-        V = np.linalg.solve(np.eye(S) - mdp.gamma * P, r)
-        return [V[:, i] for i in range(len(rewards))]
-    return [
-        policy_evaluation(mdp.with_reward(np.ascontiguousarray(R)), policy, eta=EVAL_ETA)
-        for R in rewards
-    ]
-
-
-def expected_visits(mdp: SparseMDP, policy: np.ndarray, start: int, *, max_sweeps: int = 1_000_000) -> np.ndarray:
-    """Expected (discounted when gamma < 1) number of visits (S,) of each state from start.
-
-    A terminal state counts 1 visit per arrival (the agent stops there).
-    """
-    S = mdp.n_states
-    P = None
-    if S <= DENSE_LIMIT:
-        P = _transition_matrix(mdp, policy)
-        e0 = np.zeros(S)
-        e0[start] = 1.0
-        return np.linalg.solve((np.eye(S) - mdp.gamma * P).T, e0)
-    # Sparse forward propagation of the occupancy measure: v = e0 + gamma P^T v.
     w = (policy[:, :, None] * mdp.prob).ravel()
     src = np.broadcast_to(np.arange(S)[:, None, None], mdp.succ.shape).ravel()
     dst = mdp.succ.ravel()
-    live = ~mdp.terminal[src] if mdp.terminal.size else np.ones(src.size, dtype=bool)
+    live = (w > 0.0) & (~mdp.terminal[src] if mdp.terminal.size else True)
     src, dst, w = src[live], dst[live], w[live]
     mass = np.zeros(S)
     mass[start] = 1.0
@@ -84,10 +63,8 @@ def expected_visits(mdp: SparseMDP, policy: np.ndarray, start: int, *, max_sweep
     for _ in range(max_sweeps):
         mass = mdp.gamma * np.bincount(dst, weights=w * mass[src], minlength=S)
         visits += mass
-        if mass.sum() < 1e-12:
+        if mass.sum() < VISIT_TOL:
             return visits
-    from solver.errors import NotConvergedError
-
     raise NotConvergedError(f"visit counts did not converge in {max_sweeps} sweeps")
 
 
@@ -124,13 +101,39 @@ class PolicySolution:
     err_p: float
     expected_moves: float
     steps: float
-    psi: dict[str, list[str]]
-    action_probs: dict[str, dict[str, float]]
-    cell_error: dict[str, float]
-    visits: dict[str, float]
-    observer_psi: dict[str, list[str]]
     model: GridModel = field(repr=False)
     arrays: PolicyArrays = field(repr=False)
+
+    # Per-state views are built on first use: the table and the CLI need only a few of them.
+    @cached_property
+    def psi(self) -> dict[str, list[str]]:
+        return _action_lists(self.arrays.agent_psi, self.model.state_keys)
+
+    @cached_property
+    def observer_psi(self) -> dict[str, list[str]]:
+        return _action_lists(self.arrays.task_psi, self.model.state_keys)
+
+    @cached_property
+    def action_probs(self) -> dict[str, dict[str, float]]:
+        pi = self.arrays.agent
+        return {
+            k: {ACTIONS[a]: float(pi[i, a]) for a in range(pi.shape[1])}
+            for i, k in enumerate(self.model.state_keys)
+        }
+
+    @cached_property
+    def cell_error(self) -> dict[str, float]:
+        mdp = self.model.mdp
+        pred = action_prediction(self.arrays.observer)
+        err = 1.0 - np.einsum("sa,sa->s", self.arrays.agent, pred)
+        if mdp.terminal.size:
+            err[mdp.terminal] = 0.0
+        return {k: float(err[i]) + 0.0 for i, k in enumerate(self.model.state_keys)}
+
+    @cached_property
+    def visits(self) -> dict[str, float]:
+        v = expected_visits(self.model.mdp, self.arrays.agent, self.model.start_state)
+        return {k: float(v[i]) for i, k in enumerate(self.model.state_keys)}
 
     def sample(self, rng: np.random.Generator, max_moves: int = 10_000) -> Trajectory:
         """Sample a run from the start (slippery outcomes included) until a terminal or max_moves."""
@@ -150,7 +153,10 @@ def sample_trajectory(
     cum_pi = np.cumsum(policy, axis=1)
     cum_p = np.cumsum(mdp.prob, axis=2)
     while not term[s] and len(actions) < max_moves:
-        a = min(int(np.searchsorted(cum_pi[s], rng.random() * cum_pi[s, -1], side="right")), mdp.n_actions - 1)
+        a = min(
+            int(np.searchsorted(cum_pi[s], rng.random() * cum_pi[s, -1], side="right")),
+            mdp.n_actions - 1,
+        )
         k = int(np.searchsorted(cum_p[s, a], rng.random() * cum_p[s, a, -1], side="right"))
         k = min(k, mdp.prob.shape[2] - 1)
         s = int(mdp.succ[s, a, k])
@@ -164,39 +170,62 @@ def _action_lists(mask: np.ndarray, keys: list[str]) -> dict[str, list[str]]:
 
 
 def evaluate(model: GridModel, arrays: PolicyArrays, policy: str) -> PolicySolution:
-    """Score a policy: err_p, expected moves, visits, per-state error probability."""
+    """Score a policy: err_p (action-predictability reward, task gamma) and expected moves."""
     mdp = model.mdp
-    keys = model.state_keys
-    term = mdp.terminal if mdp.terminal.size else np.zeros(mdp.n_states, dtype=bool)
+    s0 = model.start_state
     pi = arrays.agent
-    r_action = prediction_reward(mdp, arrays.observer, "action")
-    if mdp.gamma >= 1.0:
-        move_cost = np.where(term[:, None, None], 0.0, -np.ones(mdp.reward.shape))
-        v_err, v_moves = policy_values(mdp, pi, [r_action, move_cost])
-        moves = float(-v_moves[model.start_state])
-    else:
-        (v_err,) = policy_values(mdp, pi, [r_action])
-        moves = math.inf  # a firefighter run never ends
-    visits = expected_visits(mdp, pi, model.start_state)
-    pred = action_prediction(arrays.observer)
-    cell_err = 1.0 - np.einsum("sa,sa->s", pi, pred)
-    cell_err[term] = 0.0
+    term = mdp.terminal if mdp.terminal.size else np.zeros(mdp.n_states, dtype=bool)
+    err = -start_value(mdp, pi, s0, prediction_reward(mdp, arrays.observer, "action"))
+    moves = math.inf  # a firefighter run never ends
+    if term.any():
+        # moves are counted undiscounted, even when a maze is solved with gamma < 1
+        support = pi > 0.0
+        proper = mdp.gamma >= 1.0 or bool(
+            reaches_terminal(mdp, support)[reachable_from(mdp, support, s0)].all()
+        )
+        if proper:
+            undiscounted = SparseMDP(mdp.succ, mdp.prob, mdp.reward, mdp.terminal, 1.0)
+            move_cost = np.where(term[:, None, None], 0.0, -np.ones(mdp.reward.shape))
+            moves = -start_value(undiscounted, pi, s0, move_cost)
     return PolicySolution(
         policy=policy,
         grid=model.grid,
-        err_p=float(-v_err[model.start_state]) + 0.0,
-        expected_moves=moves,
-        steps=moves - 1.0,
-        psi=_action_lists(arrays.agent_psi, keys),
-        action_probs={
-            k: {ACTIONS[a]: float(pi[i, a]) for a in range(mdp.n_actions)} for i, k in enumerate(keys)
-        },
-        cell_error={k: float(cell_err[i]) for i, k in enumerate(keys)},
-        visits={k: float(visits[i]) for i, k in enumerate(keys)},
-        observer_psi=_action_lists(arrays.task_psi, keys),
+        err_p=float(err) + 0.0,
+        expected_moves=float(moves),
+        steps=float(moves) - 1.0,
         model=model,
         arrays=arrays,
     )
+
+
+def solve_policies(
+    grid: Grid,
+    policies: Sequence[str],
+    *,
+    p_slip: float = 0.5,
+    epsilon: float = DEFAULT_EPSILON,
+    gamma: float | None = None,
+    softmax_tau: float | None = None,
+    mix_lambda: float | None = None,
+) -> dict[str, PolicySolution]:
+    """solve_policy for several policies of one grid, building the model and solving the task once."""
+    model = build_model(grid, p_slip=p_slip, gamma=gamma)
+    task = solve_values(model.mdp, epsilon=epsilon)
+    out: dict[str, PolicySolution] = {}
+    for i, policy in enumerate(policies):
+        arrays = compute_policy(
+            model.mdp,
+            policy,
+            epsilon=epsilon,
+            start=model.start_state,
+            hits_wall=model.hits_wall,
+            softmax_tau=softmax_tau,
+            mix_lambda=mix_lambda,
+            task=task,
+            check_task=i == 0,
+        )
+        out[policy] = evaluate(model, arrays, policy)
+    return out
 
 
 def solve_policy(
@@ -211,20 +240,19 @@ def solve_policy(
 ) -> PolicySolution:
     """Solve and score one policy ('mdp_s', 'mdp_b:urdl', 'pred_action', 'pred_state', 'random').
 
-    gamma defaults to 1 (maze) or 0.99 (firefighter). Raises ValueError on a bad name or option,
-    IllDefinedProblemError (improper SSP policy) or NotConvergedError (sweep limit).
+    gamma defaults to 1 (maze) or 0.99 (firefighter); p_slip is the probability of a 2-cell move
+    from a slippery cell. Raises ValueError on a bad name or option, IllDefinedProblemError (an
+    SSP whose epsilon-optimal policy is improper) or NotConvergedError (sweep limit).
     """
-    model = build_model(grid, p_slip=p_slip, gamma=gamma)
-    arrays = compute_policy(
-        model.mdp,
-        policy,
+    return solve_policies(
+        grid,
+        [policy],
+        p_slip=p_slip,
         epsilon=epsilon,
-        start=model.start_state,
-        hits_wall=model.hits_wall,
+        gamma=gamma,
         softmax_tau=softmax_tau,
         mix_lambda=mix_lambda,
-    )
-    return evaluate(model, arrays, policy)
+    )[policy]
 
 
 # ---- the paper's table, from a config dict (TOML already parsed by the caller) ----------------
@@ -232,7 +260,14 @@ def solve_policy(
 
 def _solver_options(config: Mapping[str, Any]) -> dict[str, Any]:
     opts = dict(config.get("solver", {}))
-    unknown = set(opts) - {"epsilon", "p_slip", "gamma_maze", "gamma_firefighter", "softmax_tau", "mix_lambda"}
+    unknown = set(opts) - {
+        "epsilon",
+        "p_slip",
+        "gamma_maze",
+        "gamma_firefighter",
+        "softmax_tau",
+        "mix_lambda",
+    }
     if unknown:
         raise ValueError(f"[solver]: unknown option(s) {', '.join(sorted(unknown))}")
     return opts
@@ -281,25 +316,35 @@ def table_rows(
     options = dict(options or {})
     rows: list[dict[str, Any]] = []
     for grid in grids:
-        opts = {k: v for k, v in options.items() if k != "gamma" or grid.kind == "maze"}
+        names = ["mdp_s", *(f"mdp_b:{o}" for o in orders), "pred_action"]
+        sols = solve_policies(grid, names, **options)
         for policy in TABLE_POLICIES:
             if policy == "mdp_b":
-                sols = [solve_policy(grid, f"mdp_b:{o}", **opts) for o in orders]
-                steps = float(np.mean([s.steps for s in sols]))
-                err = float(np.mean([s.err_p for s in sols]))
+                group = [sols[f"mdp_b:{o}"] for o in orders]
+                steps = float(np.mean([s.steps for s in group]))
+                err = float(np.mean([s.err_p for s in group]))
             else:
-                sol = solve_policy(grid, policy, **opts)
-                steps, err = sol.steps, sol.err_p
-            rows.append({"maze": grid.name, "policy": policy, "steps": _tidy(steps), "err_p": _tidy(err)})
+                steps, err = sols[policy].steps, sols[policy].err_p
+            rows.append(
+                {
+                    "maze": grid.name,
+                    "policy": policy,
+                    "steps": _tidy_steps(steps),
+                    "err_p": _tidy(err),
+                }
+            )
     return rows
 
 
-def _tidy(x: float) -> float | int:
-    """Round away VI noise (1e-9) so exact table values print as in the paper; integers as int."""
-    if not math.isfinite(x):
-        return x
-    r = round(x, 9)
-    return int(r) if r == int(r) else r
+def _tidy(x: float) -> float:
+    """Round away solver noise (below 1e-9) so exact table values print as in the paper."""
+    return round(x, 9) + 0.0 if math.isfinite(x) else x
+
+
+def _tidy_steps(x: float) -> float | int:
+    """Counted steps as an int when whole (the paper's 15), else the expectation."""
+    r = _tidy(x)
+    return int(r) if math.isfinite(r) and r == int(r) else r
 
 
 def policy_table(config: Mapping[str, Any]) -> list[dict[str, Any]]:

@@ -43,10 +43,12 @@ def cell_name(x: int, y: int) -> str:
 
 
 def parse_cell_name(name: str) -> tuple[int, int]:
-    """"C1" -> (2, 1); raises ValueError on a malformed name."""
+    """ "C1" -> (2, 1); raises ValueError on a malformed name."""
     m = _CELL_RE.match(name.strip().upper())
     if not m:
-        raise ValueError(f"malformed cell name {name!r} (expected column letters then row, e.g. C3)")
+        raise ValueError(
+            f"malformed cell name {name!r} (expected column letters then row, e.g. C3)"
+        )
     return column_index(m.group(1)), int(m.group(2))
 
 
@@ -163,7 +165,10 @@ def parse_grid(text: str, *, kind: str = "maze", start: str | None = None, name:
 
     def find(ch: str) -> list[tuple[int, int]]:
         return [
-            (x, height - 1 - i) for i, line in enumerate(lines) for x, c in enumerate(line) if c == ch
+            (x, height - 1 - i)
+            for i, line in enumerate(lines)
+            for x, c in enumerate(line)
+            if c == ch
         ]
 
     starts = find(START)

@@ -132,7 +132,9 @@ def build_model(grid: Grid, *, p_slip: float = 0.5, gamma: float | None = None) 
         for full in (0, 1):
             rows = np.arange(C) * 2 + full
             moved = ~wall1[:, :, None] & np.ones(K, dtype=bool)
-            new_full = np.where(is_fire[cells] & moved, 0, np.where(is_water[cells] & moved, 1, full))
+            new_full = np.where(
+                is_fire[cells] & moved, 0, np.where(is_water[cells] & moved, 1, full)
+            )
             succ[rows] = cells * 2 + new_full
             prob[rows] = cprob
             r = np.where(is_fire[cells] & moved & bool(full), FIRE_REWARD, MOVE_REWARD)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from solver.errors import IllDefinedProblemError
-from solver.sparse import ACTIONS, SparseMDP
+from solver.sparse import SparseMDP
 from solver.value_iteration import ValueResult, value_iteration
 
 DEFAULT_EPSILON = 1e-3
@@ -33,7 +33,9 @@ def default_eta(epsilon: float, gamma: float) -> float:
     return epsilon * (1.0 - gamma) / gamma * 1e-3
 
 
-def solve_values(mdp: SparseMDP, *, epsilon: float = DEFAULT_EPSILON, max_sweeps: int = 1_000_000) -> ValueResult:
+def solve_values(
+    mdp: SparseMDP, *, epsilon: float = DEFAULT_EPSILON, max_sweeps: int = 1_000_000
+) -> ValueResult:
     """Value iteration to the default eta for epsilon (raises NotConvergedError at max_sweeps)."""
     return value_iteration(mdp, eta=default_eta(epsilon, mdp.gamma), max_sweeps=max_sweeps)
 
@@ -141,9 +143,12 @@ def reaches_terminal(mdp: SparseMDP, support: np.ndarray) -> np.ndarray:
     frontier = np.flatnonzero(good)
     while frontier.size:
         lo, hi = starts[frontier], starts[frontier + 1]
-        if not (hi > lo).any():
+        lengths = hi - lo
+        total = int(lengths.sum())
+        if total == 0:
             break
-        idx = np.concatenate([np.arange(a, b) for a, b in zip(lo, hi) if b > a])
+        # concatenated ranges lo[i]:hi[i] without a Python loop
+        idx = np.arange(total) + np.repeat(lo - np.cumsum(lengths) + lengths, lengths)
         cand = np.unique(preds[idx])
         cand = cand[~good[cand]]
         good[cand] = True
@@ -211,7 +216,9 @@ def split_policy_name(policy: str) -> tuple[str, str | None]:
     """'mdp_b:urdl' -> ('mdp_b', 'urdl'); raises ValueError on an unknown name or order."""
     kind, _, arg = policy.partition(":")
     if kind not in POLICY_KINDS:
-        raise ValueError(f"unknown policy {policy!r}; expected mdp_s, mdp_b:ORDER, pred_action, pred_state or random")
+        raise ValueError(
+            f"unknown policy {policy!r}; expected mdp_s, mdp_b:ORDER, pred_action, pred_state or random"
+        )
     if kind == "mdp_b":
         if not arg:
             raise ValueError("policy mdp_b needs an order, e.g. mdp_b:urdl")
@@ -231,14 +238,20 @@ def compute_policy(
     hits_wall: np.ndarray | None = None,
     softmax_tau: float | None = None,
     mix_lambda: float | None = None,
+    task: ValueResult | None = None,
+    check_task: bool = True,
 ) -> PolicyArrays:
     """Solve the task MDP and derive the named policy (S, A); raises IllDefinedProblemError when an
-    SSP's epsilon-optimal policy is improper. hits_wall (S, A) is needed by 'random' only."""
+    SSP's epsilon-optimal policy is improper. hits_wall (S, A) is needed by 'random' only; task, the
+    task's ValueResult when already solved (several policies of one grid share it), check_task
+    False when its properness was already checked."""
     kind, order = split_policy_name(policy)
     term = mdp.terminal if mdp.terminal.size else np.zeros(mdp.n_states, dtype=bool)
-    task = solve_values(mdp, epsilon=epsilon)
+    if task is None:
+        task = solve_values(mdp, epsilon=epsilon)
     task_psi = epsilon_optimal_sets(task, term, epsilon)
-    check_proper(mdp, task_psi, start=start, what="task policy (mdp_s)")
+    if check_task:
+        check_proper(mdp, task_psi, start=start, what="task policy (mdp_s)")
     mdp_s = uniform_over(task_psi)
     observer = mdp_s if softmax_tau is None else softmax_policy(task.Q, softmax_tau, term)
     pred_value = None
