@@ -132,3 +132,19 @@ def test_settings_secret_key_and_placeholders(tmp_path: Path, monkeypatch: pytes
     monkeypatch.setenv("APP_STUDY_CONFIG", str(SHORT))
     env = Settings(data_dir=tmp_path)
     assert env.database_url == "postgresql+psycopg://u@h/db" and env.study_config == SHORT
+
+
+def test_paper_config_has_the_papers_protocol() -> None:
+    from server.settings import ROOT
+
+    loaded = load_config(ROOT / "study_configs" / "paper.toml")
+    study = loaded.config.study
+    assert study.policies == ["mdp_s", "mdp_b", "pred_action"] and len(study.orders) == 6
+    assert study.test_mazes == [f"M{i}" for i in range(1, 8)] and study.fixed_positions == {"M6": 4}
+    assert len(loaded.bias_orders) == 4 and study.practice.policy == "random"
+    assert study.feedback is False and len(study.robot_colors) == 3
+    assert study.questionnaire.likert_labels[0] == "strongly disagree"
+    assert study.questionnaire.likert_labels[-1] == "strongly agree"
+    texts = {i.name: i.text for i in study.questionnaire.items}
+    assert texts["anticipation"] == "This robot was easy to anticipate."
+    assert "behaviour changes with each robot color" in study.texts.instructions_html
