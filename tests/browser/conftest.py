@@ -130,7 +130,7 @@ def stop_server(server: LiveServer) -> None:
 
 @pytest.fixture(scope="session")
 def live_servers() -> Iterator[Callable[[Path], LiveServer]]:
-    """Factory: one server per study config for the whole session (participants keep tests apart)."""
+    """Factory: one server per study config for the session; participants keep tests apart."""
     servers: dict[Path, LiveServer] = {}
     tmp = Path(tempfile.mkdtemp(prefix="pl-browser-"))
 

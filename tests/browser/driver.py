@@ -1,4 +1,4 @@
-"""Drives the participant page through its test hooks (issue 2, "Test hooks") with real key presses."""
+"""Drives the participant page through its test hooks (issue 2) with real key presses."""
 
 from __future__ import annotations
 
@@ -136,7 +136,8 @@ class Driver:
             if what == stop or what == "complete":
                 return what
             self.step()
-        raise AssertionError(f"study not finished within {max_seconds} s; screens {self.screens[-10:]}")
+        recent = self.screens[-10:]
+        raise AssertionError(f"study not finished within {max_seconds} s; screens {recent}")
 
     def run_predictions(self, n: int) -> list[Prompt]:
         """Answers n prompts (going through any screens between them)."""

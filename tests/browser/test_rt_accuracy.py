@@ -39,6 +39,28 @@ DELAYS_MS = (20.0, 400.0)  # intended key delay after the onset, uniform
 MEDIAN_TARGET_MS = 2.0
 P99_TARGET_MS = 8.0
 
+BENCHMARK_TEXT = """## RT accuracy
+
+Stored `rt_ms` against the truth of an independent in-page harness (the first frame in
+which the robot's element sits in its new cell; a capture-phase keydown listener's
+`event.timeStamp`), real key presses injected through CDP at uniform delays of
+{lo:.0f}–{hi:.0f} ms after the onset, headless Debian Chromium, study_configs/short.toml.
+
+| N | median abs error (ms) | p95 (ms) | p99 (ms) | max (ms) | mean error (ms) | frame (ms) |
+|---|---|---|---|---|---|---|
+| {n} | {median:.3f} | {p95:.3f} | {p99:.3f} | {max:.3f} | {mean:+.3f} | {frame:.2f} |
+
+Targets: median < 2 ms, p99 < 8 ms. What this does and does not cover: docs/timing.md.
+The error is 0 because the page and the harness read the same frame timestamp and the
+same event timestamp; the test is there to catch the wrong frame or the wrong clock.
+Sensitivity (input.js mutated by hand, not committed; N≈55 each): onset one frame late
+→ median |e| 16.7 ms, p99 16.8 ms (fails); onset = performance.now() in a setTimeout
+→ median |e| 6.1 ms, p99 13.8 ms (fails).
+
+Command: `PL_WRITE_BENCHMARKS=1 .venv/bin/python -m pytest tests/browser/test_rt_accuracy.py -s`
+
+"""
+
 HARNESS = r"""
 (() => {
   const h = { detections: [], keys: [], frameTs: [] };
@@ -51,7 +73,8 @@ HARNESS = r"""
     if (!cell || !maze) { last = null; return; }
     if (!last || last.maze !== maze || last.cell !== cell) {
       last = { maze, cell };
-      h.detections.push({ ts, cell, where, block: Number(maze.dataset.block), maze: maze.dataset.maze });
+      const block = Number(maze.dataset.block);
+      h.detections.push({ ts, cell, where, block, maze: maze.dataset.maze });
     }
   };
   const nativeRaf = window.requestAnimationFrame.bind(window);
@@ -88,9 +111,7 @@ def percentile(values: list[float], q: float) -> float:
 def timed_press(page: Any, rng: random.Random, intended: list[float]) -> None:
     """Presses an arrow `delay` ms after the harness's onset of the current prompt."""
     delay = rng.uniform(*DELAYS_MS)
-    onset, now = page.evaluate(
-        "() => [window.__rtHarness.detections.at(-1).ts, performance.now()]"
-    )
+    onset, now = page.evaluate("() => [window.__rtHarness.detections.at(-1).ts, performance.now()]")
     wait_ms = delay - (now - onset)
     if wait_ms > 0:
         time.sleep(wait_ms / 1000)
@@ -197,24 +218,17 @@ def test_rt_matches_the_painted_frame(browser_context: Any, short_server: Any) -
     print(report)
     if os.environ.get("PL_WRITE_BENCHMARKS") == "1":
         write_benchmark_section(
-            "## RT accuracy\n\n"
-            "Stored `rt_ms` against the truth of an independent in-page harness (the first frame in\n"
-            "which the robot's element sits in its new cell; a capture-phase keydown listener's\n"
-            "`event.timeStamp`), real key presses injected through CDP at uniform delays of\n"
-            f"{DELAYS_MS[0]:.0f}–{DELAYS_MS[1]:.0f} ms after the onset, headless Chromium"
-            f" (Debian {os.uname().sysname}), study_configs/short.toml.\n\n"
-            "| N | median abs error | p95 | p99 | max | mean error | frame interval |\n"
-            "|---|---|---|---|---|---|---|\n"
-            f"| {n} | {median:.3f} ms | {p95:.3f} ms | {p99:.3f} ms | {max(abs_err):.3f} ms"
-            f" | {statistics.fmean(errors):+.3f} ms | {frame:.2f} ms |\n\n"
-            "Targets: median < 2 ms, p99 < 8 ms. What this does and does not cover: docs/timing.md.\n"
-            "The error is 0 because the page and the harness read the same frame timestamp and the\n"
-            "same event timestamp; the test is there to catch the wrong frame or the wrong clock.\n"
-            "Sensitivity (input.js mutated by hand, not committed; N≈55 each): onset one frame late\n"
-            "→ median |e| 16.7 ms, p99 16.8 ms (fails); onset = performance.now() in a setTimeout\n"
-            "→ median |e| 6.1 ms, p99 13.8 ms (fails).\n\n"
-            "Command: `PL_WRITE_BENCHMARKS=1 .venv/bin/python -m pytest"
-            " tests/browser/test_rt_accuracy.py -s`\n\n"
+            BENCHMARK_TEXT.format(
+                lo=DELAYS_MS[0],
+                hi=DELAYS_MS[1],
+                n=n,
+                median=median,
+                p95=p95,
+                p99=p99,
+                max=max(abs_err),
+                mean=statistics.fmean(errors),
+                frame=frame,
+            )
         )
     assert n >= MIN_SAMPLES, f"only {n} samples"
     assert median < MEDIAN_TARGET_MS, report

@@ -59,7 +59,9 @@ def check_completed(server: Any, pid: str, driver: Driver) -> None:
     )
     assert len(final) == 1
     assert len(json.loads(final[0]["rank_anticipation"])) == len(blocks)
-    status = server.query("SELECT status, completion_code FROM sessions WHERE id = ?", (session_pk,))
+    status = server.query(
+        "SELECT status, completion_code FROM sessions WHERE id = ?", (session_pk,)
+    )
     assert status[0]["status"] == "completed"
     assert status[0]["completion_code"]
 
@@ -91,9 +93,7 @@ def test_whole_short_study_with_the_keyboard(page: Any, short_server: Any) -> No
         "SELECT completion_code FROM sessions WHERE id = ?", (short_server.session_pk(pid),)
     )[0]["completion_code"]
     assert code.strip() == code_db
-    phases = {
-        r["block"] for r in stored_predictions(short_server, short_server.session_pk(pid))
-    }
+    phases = {r["block"] for r in stored_predictions(short_server, short_server.session_pk(pid))}
     assert 0 in phases, "the practice maze was not answered"
     # Coming back after completion shows the code again, never a second run.
     open_study(page, short_server, pid)
