@@ -1,4 +1,4 @@
-"""create_app(settings): engine, sessions, templates, static files, routers, and the startup lifespan."""
+"""create_app(settings): engine, sessions, templates, static files, routers, startup lifespan."""
 
 from __future__ import annotations
 
@@ -17,12 +17,11 @@ from fastapi.templating import Jinja2Templates
 from starlette.concurrency import run_in_threadpool
 
 from server import db as dbmod
-from server import store
+from server import middleware, store
+from server.middleware import docs_kwargs
 from server.routes import admin, admin_api, pages, participant
 from server.runtime import build_runtime, solve_all
 from server.settings import Settings
-from server import middleware
-from server.middleware import docs_kwargs
 from server.study_config import LoadedConfig, load_config
 
 log = logging.getLogger(__name__)
@@ -51,11 +50,20 @@ def _startup(app: FastAPI, settings: Settings, loaded: LoadedConfig) -> None:
     dbmod.create_tables(app.state.engine)
     solutions = solve_all(loaded)
     with app.state.sessionmaker() as db:
-        study_id = store.record_study(db, config_id=loaded.config_id, content_hash=loaded.content_hash,
-                                      config_text=loaded.text, solver_version=solver_version())
+        study_id = store.record_study(
+            db,
+            config_id=loaded.config_id,
+            content_hash=loaded.content_hash,
+            config_text=loaded.text,
+            solver_version=solver_version(),
+        )
     app.state.runtime = build_runtime(loaded, solutions, study_id)
-    log.info("study %s (sha256 %s…) ready, database %s", loaded.config_id, loaded.content_hash[:12],
-             app.state.engine.url.render_as_string(hide_password=True))
+    log.info(
+        "study %s (sha256 %s…) ready, database %s",
+        loaded.config_id,
+        loaded.content_hash[:12],
+        app.state.engine.url.render_as_string(hide_password=True),
+    )
 
 
 def _install_error_handlers(app: FastAPI) -> None:
@@ -63,19 +71,25 @@ def _install_error_handlers(app: FastAPI) -> None:
     async def _store_error(_request: Request, exc: store.StoreError) -> JSONResponse:
         content: dict[str, object] = {"detail": exc.message}
         if isinstance(exc, store.FieldError):
-            content = {"detail": [{"loc": ["body", exc.field], "msg": exc.message,
-                                   "type": "value_error"}], "message": exc.message}
+            content = {
+                "detail": [{"loc": ["body", exc.field], "msg": exc.message, "type": "value_error"}],
+                "message": exc.message,
+            }
         elif isinstance(exc, store.Incomplete):
             content["missing"] = exc.missing
         return JSONResponse(content, status_code=exc.status_code)
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
-        errors = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
-                  for e in exc.errors()]
+        errors = [
+            {"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
+            for e in exc.errors()
+        ]
         first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
         field = ".".join(str(p) for p in first["loc"] if p != "body") or "body"
-        return JSONResponse({"detail": errors, "message": f"{field}: {first['msg']}"}, status_code=422)
+        return JSONResponse(
+            {"detail": errors, "message": f"{field}: {first['msg']}"}, status_code=422
+        )
 
 
 def _add_routers(app: FastAPI) -> None:
@@ -106,7 +120,9 @@ def create_app(settings: Settings) -> FastAPI:
             app.state.engine.dispose()
 
     app = FastAPI(title=loaded.config.study.title, lifespan=lifespan, **docs_kwargs(settings.debug))
-    engine = dbmod.make_engine(settings.database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms)
+    engine = dbmod.make_engine(
+        settings.database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms
+    )
     write_sessions, read_sessions = dbmod.make_sessionmakers(engine)
     app.state.settings = settings
     app.state.engine = engine
@@ -115,7 +131,9 @@ def create_app(settings: Settings) -> FastAPI:
     app.state.loaded_config = loaded
     app.state.templates = Jinja2Templates(directory=str(settings.templates_dir))
     app.state.asset_version = asset_version(settings.static_dir)
-    app.mount("/static", StaticFiles(directory=str(settings.static_dir), check_dir=False), name="static")
+    app.mount(
+        "/static", StaticFiles(directory=str(settings.static_dir), check_dir=False), name="static"
+    )
     _install_error_handlers(app)
     _add_routers(app)
     _add_middleware(app, settings)

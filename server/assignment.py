@@ -37,13 +37,15 @@ class AssignmentPlan:
 
 
 def least_used(counts: Sequence[int], rng: np.random.Generator) -> int:
-    """Index of a least-used policy order; ties broken at random (no regularity in who gets which)."""
+    """Index of a least-used policy order; ties broken at random."""
     low = min(counts)
     ties = [i for i, c in enumerate(counts) if c == low]
     return int(ties[rng.integers(len(ties))])
 
 
-def maze_order(mazes: Sequence[str], fixed_positions: Mapping[str, int], rng: np.random.Generator) -> list[str]:
+def maze_order(
+    mazes: Sequence[str], fixed_positions: Mapping[str, int], rng: np.random.Generator
+) -> list[str]:
     """A shuffle of `mazes` with each maze of fixed_positions at its 1-based position."""
     free = [m for m in mazes if m not in fixed_positions]
     free = [free[i] for i in rng.permutation(len(free))]
@@ -98,8 +100,19 @@ def plan(
     if practice is not None:
         maze, key, moves, color = practice
         traj = solutions[(maze, key)].sample(rng, max_moves=moves)
-        trials.append(TrialPlan("practice", 0, 0, maze, key.split(":")[0], None, color,
-                                list(traj.cells), list(traj.actions)))
+        trials.append(
+            TrialPlan(
+                "practice",
+                0,
+                0,
+                maze,
+                key.split(":")[0],
+                None,
+                color,
+                list(traj.cells),
+                list(traj.actions),
+            )
+        )
     maze_orders: list[list[str]] = []
     for b, policy in enumerate(policy_order, start=1):
         order = maze_order(test_mazes, fixed_positions, rng)
@@ -109,8 +122,19 @@ def plan(
             biases = list(bias_orders_for_block(bias_orders, len(order), bias_sampling, rng))
         for pos, (maze, bias) in enumerate(zip(order, biases, strict=True)):
             key = f"mdp_b:{bias}" if bias else policy
-            # The bias ordering is drawn above, before its trajectory is sampled (the paper's order).
+            # The bias ordering is drawn above, before its trajectory is sampled.
             traj = solutions[(maze, key)].sample(rng, max_moves=max_moves)
-            trials.append(TrialPlan("test", b, pos, maze, policy, bias, colors[b - 1],
-                                    list(traj.cells), list(traj.actions)))
+            trials.append(
+                TrialPlan(
+                    "test",
+                    b,
+                    pos,
+                    maze,
+                    policy,
+                    bias,
+                    colors[b - 1],
+                    list(traj.cells),
+                    list(traj.actions),
+                )
+            )
     return AssignmentPlan(seed, order_index, policy_order, maze_orders, colors, trials)

@@ -60,7 +60,7 @@ def make_sessionmakers(engine: Engine) -> tuple[sessionmaker[Session], sessionma
 
 
 def create_tables(engine: Engine) -> None:
-    """Create every table of server.models that does not exist yet (no migrations in this project)."""
+    """Create every table of server.models that does not exist yet (no migrations)."""
     Base.metadata.create_all(engine)
 
 

@@ -47,7 +47,9 @@ def get_participant(request: Request, db: SessionDep, runtime: RuntimeDep) -> St
     token = request.cookies.get(COOKIE_NAME)
     sess = store.session_by_token(db, token) if token else None
     if sess is None or sess.participant.study_id != runtime.study_id:
-        raise HTTPException(status_code=401, detail="no valid study session: open the study link again")
+        raise HTTPException(
+            status_code=401, detail="no valid study session: open the study link again"
+        )
     return sess
 
 

@@ -46,7 +46,9 @@ class StudyRuntime:
         try:
             return [self.solutions[(maze, k)] for k in self.policy_keys(policy)]
         except KeyError:
-            raise KeyError(f"no precomputed solution for maze {maze!r}, policy {policy!r}") from None
+            raise KeyError(
+                f"no precomputed solution for maze {maze!r}, policy {policy!r}"
+            ) from None
 
     def model_err_p(self, maze: str, policy: str) -> float:
         """Expected observer errors per trajectory; mdp_b = mean over the configured orderings."""
@@ -82,8 +84,10 @@ def solve_all(loaded: LoadedConfig) -> dict[tuple[str, str], PolicySolution]:
         for key in keys:
             out[(maze, key)] = solve_policy(loaded.grids[maze], key, **loaded.solve_options)
     if study.practice.enabled:
-        p = study.practice
-        out[(p.maze, p.policy)] = solve_policy(loaded.grids[p.maze], p.policy, **loaded.solve_options)
+        practice = study.practice
+        out[(practice.maze, practice.policy)] = solve_policy(
+            loaded.grids[practice.maze], practice.policy, **loaded.solve_options
+        )
     log.info("solved %d (maze, policy) pairs in %.2f s", len(out), time.perf_counter() - t0)
     return out
 

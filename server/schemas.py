@@ -20,8 +20,16 @@ Timestamp = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Likert = Annotated[int, Field(ge=1, le=7)]
 Color = Annotated[str, StringConstraints(max_length=50)]
 EVENT_KINDS = (
-    "blur", "focus", "visibility_hidden", "visibility_visible", "fullscreen_enter",
-    "fullscreen_exit", "reload", "early_press", "offline", "online",
+    "blur",
+    "focus",
+    "visibility_hidden",
+    "visibility_visible",
+    "fullscreen_enter",
+    "fullscreen_exit",
+    "reload",
+    "early_press",
+    "offline",
+    "online",
 )
 
 

@@ -1,4 +1,4 @@
-"""Settings from the environment (prefix APP_): database, study config, admin credentials, secrets."""
+"""Settings from the environment (prefix APP_): database, study config, admin secrets."""
 
 from __future__ import annotations
 
@@ -17,8 +17,21 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # Values people paste from examples; refused outside debug so a deployment never runs on them.
 PLACEHOLDER_SECRETS = frozenset(
-    {"", "changeme", "change-me", "change_me", "changethis", "secret", "password", "admin", "test",
-     "xxx", "todo", "placeholder", "default"}
+    {
+        "",
+        "changeme",
+        "change-me",
+        "change_me",
+        "changethis",
+        "secret",
+        "password",
+        "admin",
+        "test",
+        "xxx",
+        "todo",
+        "placeholder",
+        "default",
+    }
 )
 
 
@@ -49,7 +62,10 @@ class Settings(BaseSettings):
         if not self.debug:
             for name in ("admin_password", "admin_token", "secret_key"):
                 value: SecretStr | None = getattr(self, name)
-                if value is not None and value.get_secret_value().strip().lower() in PLACEHOLDER_SECRETS:
+                if (
+                    value is not None
+                    and value.get_secret_value().strip().lower() in PLACEHOLDER_SECRETS
+                ):
                     raise ValueError(
                         f"APP_{name.upper()} is a placeholder value; set a real secret "
                         "(or APP_DEBUG=1 for local development)"

@@ -1,4 +1,4 @@
-"""Every participant-side SQL statement. Routes call these functions; nothing else touches the tables.
+"""Every participant-side SQL statement. Routes call these; nothing else does.
 
 Writes are one transaction per request. Idempotency: a stored row with the same client_id and the
 same payload hash is answered with its original acknowledgement; any other row under the same
@@ -122,30 +122,38 @@ class Ack:
 # ---- the study row -----------------------------------------------------------------------------
 
 
-def record_study(db: Session, *, config_id: str, content_hash: str, config_text: str,
-                 solver_version: str) -> int:
+def record_study(
+    db: Session, *, config_id: str, content_hash: str, config_text: str, solver_version: str
+) -> int:
     """The studies row of this config; refuses a changed file under an id that already has data."""
     same = db.scalars(select(Study).where(Study.config_id == config_id)).all()
     for study in same:
         if study.content_hash == content_hash:
             return study.id
     for study in same:
-        n = db.scalar(select(func.count()).select_from(Participant).where(Participant.study_id == study.id))
+        n = db.scalar(
+            select(func.count()).select_from(Participant).where(Participant.study_id == study.id)
+        )
         if n:
             raise StudyVersionConflict(
                 f"study config id {config_id!r} already has {n} participant(s) under different "
                 f"content (sha256 {study.content_hash[:12]}…); never edit a config once data "
-                "exists: bump its version (e.g. study.id = \"...-v2\")"
+                'exists: bump its version (e.g. study.id = "...-v2")'
             )
-    study = Study(config_id=config_id, content_hash=content_hash, config_text=config_text,
-                  solver_version=solver_version)
+    study = Study(
+        config_id=config_id,
+        content_hash=content_hash,
+        config_text=config_text,
+        solver_version=solver_version,
+    )
     db.add(study)
     try:
         db.commit()
     except IntegrityError:  # another worker recorded it first
         db.rollback()
-        return db.scalars(select(Study.id).where(Study.config_id == config_id,
-                                                 Study.content_hash == content_hash)).one()
+        return db.scalars(
+            select(Study.id).where(Study.config_id == config_id, Study.content_hash == content_hash)
+        ).one()
     return study.id
 
 
@@ -173,8 +181,9 @@ class EntryIds:
     user_agent: str | None
 
 
-def enter(db: Session, runtime: StudyRuntime, ids: EntryIds, cookie_token: str | None
-          ) -> tuple[StudySession, str | None]:
+def enter(
+    db: Session, runtime: StudyRuntime, ids: EntryIds, cookie_token: str | None
+) -> tuple[StudySession, str | None]:
     """Resolve GET / (docs/api.md "Identity"): (session, new cookie token or None to keep it)."""
     study = runtime.config.study
     current = session_by_token(db, cookie_token) if cookie_token else None
@@ -193,13 +202,16 @@ def enter(db: Session, runtime: StudyRuntime, ids: EntryIds, cookie_token: str |
 
     for attempt in range(2):
         participant = db.scalars(
-            select(Participant).where(Participant.study_id == runtime.study_id,
-                                      Participant.external_id == external_id)
+            select(Participant).where(
+                Participant.study_id == runtime.study_id, Participant.external_id == external_id
+            )
         ).one_or_none()
         if participant is not None:
             latest = db.scalars(
-                select(StudySession).where(StudySession.participant_id == participant.id)
-                .order_by(StudySession.id.desc()).limit(1)
+                select(StudySession)
+                .where(StudySession.participant_id == participant.id)
+                .order_by(StudySession.id.desc())
+                .limit(1)
             ).one_or_none()
             if latest is not None and (latest.status == "in_progress" or not study.allow_repeat):
                 if not study.resume_by_participant_id:
@@ -245,25 +257,37 @@ def _order_counts(db: Session, runtime: StudyRuntime) -> list[int]:
     return counts
 
 
-def _create_session(db: Session, runtime: StudyRuntime, participant: Participant | None,
-                    external_id: str, ids: EntryIds) -> tuple[StudySession, str]:
-    """Participant (if new) + session + assignment + every trajectory, flushed in this transaction."""
+def _create_session(
+    db: Session,
+    runtime: StudyRuntime,
+    participant: Participant | None,
+    external_id: str,
+    ids: EntryIds,
+) -> tuple[StudySession, str]:
+    """Participant (if new) + session + assignment + every trajectory, flushed together."""
     study = runtime.config.study
     if db.get_bind().dialect.name == "postgresql":
         # Serialise assignments per study so that two concurrent entries see each other's order.
         db.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": 7_100_000 + runtime.study_id})
     if participant is None:
-        participant = Participant(study_id=runtime.study_id, external_id=external_id,
-                                  prolific_pid=ids.prolific_pid,
-                                  prolific_study_id=ids.prolific_study_id)
+        participant = Participant(
+            study_id=runtime.study_id,
+            external_id=external_id,
+            prolific_pid=ids.prolific_pid,
+            prolific_study_id=ids.prolific_study_id,
+        )
         db.add(participant)
         db.flush()
     token = new_token()
     seed = secrets.randbits(63)
     practice = None
     if runtime.practice_maze is not None and runtime.practice_policy is not None:
-        practice = (runtime.practice_maze, runtime.practice_policy, study.practice.max_moves,
-                    study.practice.robot_color)
+        practice = (
+            runtime.practice_maze,
+            runtime.practice_policy,
+            study.practice.max_moves,
+            study.practice.robot_color,
+        )
     p = plan(
         seed=seed,
         order_counts=_order_counts(db, runtime),
@@ -279,24 +303,51 @@ def _create_session(db: Session, runtime: StudyRuntime, participant: Participant
         practice=practice,
     )
     now = utcnow()
-    sess = StudySession(public_id=str(uuid.uuid4()), participant_id=participant.id,
-                        token_hash=hash_token(token), status="in_progress",
-                        prolific_session_id=ids.prolific_session_id,
-                        user_agent=(ids.user_agent or "")[:500] or None,
-                        started_at=now, last_seen_at=now)
+    sess = StudySession(
+        public_id=str(uuid.uuid4()),
+        participant_id=participant.id,
+        token_hash=hash_token(token),
+        status="in_progress",
+        prolific_session_id=ids.prolific_session_id,
+        user_agent=(ids.user_agent or "")[:500] or None,
+        started_at=now,
+        last_seen_at=now,
+    )
     db.add(sess)
     db.flush()
-    db.add(Assignment(session_id=sess.id, order_index=p.order_index, policy_order=p.policy_order,
-                      maze_orders=p.maze_orders, robot_colors=p.robot_colors, seed=p.seed))
+    db.add(
+        Assignment(
+            session_id=sess.id,
+            order_index=p.order_index,
+            policy_order=p.policy_order,
+            maze_orders=p.maze_orders,
+            robot_colors=p.robot_colors,
+            seed=p.seed,
+        )
+    )
     db.add_all(
-        Trajectory(session_id=sess.id, phase=t.phase, block=t.block, maze_position=t.maze_position,
-                   maze=t.maze, policy=t.policy, bias_order=t.bias_order, robot_color=t.robot_color,
-                   cells=t.cells, actions=t.actions)
+        Trajectory(
+            session_id=sess.id,
+            phase=t.phase,
+            block=t.block,
+            maze_position=t.maze_position,
+            maze=t.maze,
+            policy=t.policy,
+            bias_order=t.bias_order,
+            robot_color=t.robot_color,
+            cells=t.cells,
+            actions=t.actions,
+        )
         for t in p.trials
     )
     db.flush()
-    log.info("new session %s for %s: order %d %s", sess.public_id, external_id, p.order_index,
-             p.policy_order)
+    log.info(
+        "new session %s for %s: order %d %s",
+        sess.public_id,
+        external_id,
+        p.order_index,
+        p.policy_order,
+    )
     return sess, token
 
 
@@ -304,27 +355,42 @@ def _create_session(db: Session, runtime: StudyRuntime, participant: Participant
 
 
 def _trajectories(db: Session, sess: StudySession) -> list[Trajectory]:
-    return list(db.scalars(select(Trajectory).where(Trajectory.session_id == sess.id)
-                           .order_by(Trajectory.block, Trajectory.maze_position)))
+    return list(
+        db.scalars(
+            select(Trajectory)
+            .where(Trajectory.session_id == sess.id)
+            .order_by(Trajectory.block, Trajectory.maze_position)
+        )
+    )
 
 
 def _answered(db: Session, sess: StudySession) -> dict[int, list[int]]:
     out: dict[int, list[int]] = {}
-    rows = db.execute(select(Prediction.trajectory_id, Prediction.step)
-                      .where(Prediction.session_id == sess.id).order_by(Prediction.step))
+    rows = db.execute(
+        select(Prediction.trajectory_id, Prediction.step)
+        .where(Prediction.session_id == sess.id)
+        .order_by(Prediction.step)
+    )
     for traj_id, step in rows:
         out.setdefault(traj_id, []).append(step)
     return out
 
 
 def _questionnaire_blocks(db: Session, sess: StudySession) -> list[int]:
-    return list(db.scalars(select(QuestionnaireResponse.block)
-                           .where(QuestionnaireResponse.session_id == sess.id)
-                           .order_by(QuestionnaireResponse.block)))
+    return list(
+        db.scalars(
+            select(QuestionnaireResponse.block)
+            .where(QuestionnaireResponse.session_id == sess.id)
+            .order_by(QuestionnaireResponse.block)
+        )
+    )
 
 
 def _final_done(db: Session, sess: StudySession) -> bool:
-    return db.scalar(select(FinalQuestionnaire.id).where(FinalQuestionnaire.session_id == sess.id)) is not None
+    return (
+        db.scalar(select(FinalQuestionnaire.id).where(FinalQuestionnaire.session_id == sess.id))
+        is not None
+    )
 
 
 def redirect_url(runtime: StudyRuntime, code: str | None) -> str | None:
@@ -343,9 +409,15 @@ def session_state(db: Session, runtime: StudyRuntime, sess: StudySession) -> dic
     colors_used = sorted({t.robot_color for t in trajectories})
     trials = [
         {
-            "phase": t.phase, "block": t.block, "maze_position": t.maze_position, "maze": t.maze,
-            "robot_color": t.robot_color, "layout": list(runtime.grids[t.maze].rows),
-            "cells": t.cells, "actions": t.actions, "answered": answered.get(t.id, []),
+            "phase": t.phase,
+            "block": t.block,
+            "maze_position": t.maze_position,
+            "maze": t.maze,
+            "robot_color": t.robot_color,
+            "layout": list(runtime.grids[t.maze].rows),
+            "cells": t.cells,
+            "actions": t.actions,
+            "answered": answered.get(t.id, []),
         }
         for t in trajectories
     ]
@@ -384,7 +456,9 @@ def session_state(db: Session, runtime: StudyRuntime, sess: StudySession) -> dic
         "questionnaires_done": _questionnaire_blocks(db, sess),
         "final_done": _final_done(db, sess),
         "completion_code": sess.completion_code if sess.status == "completed" else None,
-        "redirect_url": redirect_url(runtime, sess.completion_code) if sess.status == "completed" else None,
+        "redirect_url": redirect_url(runtime, sess.completion_code)
+        if sess.status == "completed"
+        else None,
         "progress": {"answered": sum(len(v) for v in answered.values()), "total": total},
     }
 
@@ -405,11 +479,25 @@ def _check_open(sess: StudySession, what: str) -> None:
         raise Conflict(f"the session is {sess.status}; {what} refused")
 
 
-def _conflict(db: Session, sess: StudySession, endpoint: str, natural_key: str, client_id: str,
-              payload: dict[str, Any], message: str) -> Conflict:
+def _conflict(
+    db: Session,
+    sess: StudySession,
+    endpoint: str,
+    natural_key: str,
+    client_id: str,
+    payload: dict[str, Any],
+    message: str,
+) -> Conflict:
     db.rollback()
-    db.add(SubmissionConflict(session_id=sess.id, endpoint=endpoint, natural_key=natural_key,
-                              client_id=client_id, payload=json.dumps(payload, sort_keys=True)))
+    db.add(
+        SubmissionConflict(
+            session_id=sess.id,
+            endpoint=endpoint,
+            natural_key=natural_key,
+            client_id=client_id,
+            payload=json.dumps(payload, sort_keys=True),
+        )
+    )
     touch(sess)
     db.commit()
     log.warning("409 %s %s (session %s): %s", endpoint, natural_key, sess.public_id, message)
@@ -440,14 +528,28 @@ def _idempotent(
             # row found by natural key may be this very submission: compare its client_id too.
             row = by_natural_key()
             if row is not None and row.client_id != client_id:
-                raise _conflict(db, sess, endpoint, natural_key, client_id, payload,
-                                f"another response is already stored for {natural_key}")
+                raise _conflict(
+                    db,
+                    sess,
+                    endpoint,
+                    natural_key,
+                    client_id,
+                    payload,
+                    f"another response is already stored for {natural_key}",
+                )
         if row is None:
             return None
         if row.session_id == sess.id and stored_hash(row) == h:
             return Ack(row.client_id, iso(row.received_at))
-        raise _conflict(db, sess, endpoint, natural_key, client_id, payload,
-                        "this client_id is already stored with another payload")
+        raise _conflict(
+            db,
+            sess,
+            endpoint,
+            natural_key,
+            client_id,
+            payload,
+            "this client_id is already stored with another payload",
+        )
 
     ack = existing()
     if ack is not None:
@@ -479,37 +581,72 @@ def record_consent(db: Session, sess: StudySession) -> dict[str, str]:
     return {"consented_at": iso(sess.consented_at)}
 
 
-def record_prediction(db: Session, runtime: StudyRuntime, sess: StudySession, body: PredictionIn) -> Ack:
+def record_prediction(
+    db: Session, runtime: StudyRuntime, sess: StudySession, body: PredictionIn
+) -> Ack:
     _check_writable(sess)
     payload = body.model_dump(mode="json")
     payload["client_id"] = client_id = body.client_id.lower()
-    traj = db.scalars(select(Trajectory).where(
-        Trajectory.session_id == sess.id, Trajectory.block == body.block,
-        Trajectory.maze_position == body.maze_position)).one_or_none()
+    traj = db.scalars(
+        select(Trajectory).where(
+            Trajectory.session_id == sess.id,
+            Trajectory.block == body.block,
+            Trajectory.maze_position == body.maze_position,
+        )
+    ).one_or_none()
     if traj is None:
-        if not db.scalar(select(Trajectory.id).where(Trajectory.session_id == sess.id,
-                                                     Trajectory.block == body.block).limit(1)):
+        if not db.scalar(
+            select(Trajectory.id)
+            .where(Trajectory.session_id == sess.id, Trajectory.block == body.block)
+            .limit(1)
+        ):
             raise FieldError("block", f"block {body.block} is not a block of this session")
-        raise FieldError("maze_position", f"block {body.block} has no maze at position {body.maze_position}")
+        raise FieldError(
+            "maze_position", f"block {body.block} has no maze at position {body.maze_position}"
+        )
     n_steps = len(traj.actions)
     if body.step >= n_steps:
-        raise FieldError("step", f"step {body.step} is outside this trajectory (steps 0..{n_steps - 1})")
+        raise FieldError(
+            "step", f"step {body.step} is outside this trajectory (steps 0..{n_steps - 1})"
+        )
     natural_key = f"block={body.block} maze_position={body.maze_position} step={body.step}"
 
     def insert(now: datetime) -> None:
         robot_action = traj.actions[body.step]
-        db.add(Prediction(
-            client_id=client_id, session_id=sess.id, trajectory_id=traj.id, step=body.step,
-            cell=traj.cells[body.step], predicted_action=body.key, robot_action=robot_action,
-            correct=body.key == robot_action, rt_ms=body.rt_ms, onset_ts=body.onset_ts,
-            key_ts=body.key_ts, time_origin=body.time_origin, early_presses=body.early_presses,
-            payload_hash=payload_hash(payload), received_at=now))
+        db.add(
+            Prediction(
+                client_id=client_id,
+                session_id=sess.id,
+                trajectory_id=traj.id,
+                step=body.step,
+                cell=traj.cells[body.step],
+                predicted_action=body.key,
+                robot_action=robot_action,
+                correct=body.key == robot_action,
+                rt_ms=body.rt_ms,
+                onset_ts=body.onset_ts,
+                key_ts=body.key_ts,
+                time_origin=body.time_origin,
+                early_presses=body.early_presses,
+                payload_hash=payload_hash(payload),
+                received_at=now,
+            )
+        )
 
     return _idempotent(
-        db, sess, endpoint="predictions", natural_key=natural_key, payload=payload,
-        by_client_id=lambda: db.scalars(select(Prediction).where(Prediction.client_id == client_id)).one_or_none(),
-        by_natural_key=lambda: db.scalars(select(Prediction).where(
-            Prediction.trajectory_id == traj.id, Prediction.step == body.step)).one_or_none(),
+        db,
+        sess,
+        endpoint="predictions",
+        natural_key=natural_key,
+        payload=payload,
+        by_client_id=lambda: db.scalars(
+            select(Prediction).where(Prediction.client_id == client_id)
+        ).one_or_none(),
+        by_natural_key=lambda: db.scalars(
+            select(Prediction).where(
+                Prediction.trajectory_id == traj.id, Prediction.step == body.step
+            )
+        ).one_or_none(),
         stored_hash=lambda row: row.payload_hash,
         check_new=lambda: _check_open(sess, "prediction"),
         insert=insert,
@@ -517,9 +654,15 @@ def record_prediction(db: Session, runtime: StudyRuntime, sess: StudySession, bo
 
 
 def _event_payload(row: PageEvent) -> dict[str, Any]:
-    return {"client_id": row.client_id, "kind": row.kind, "block": row.block,
-            "maze_position": row.maze_position, "step": row.step, "client_ts": row.client_ts,
-            "detail": row.detail}
+    return {
+        "client_id": row.client_id,
+        "kind": row.kind,
+        "block": row.block,
+        "maze_position": row.maze_position,
+        "step": row.step,
+        "client_ts": row.client_ts,
+        "detail": row.detail,
+    }
 
 
 def record_event(db: Session, sess: StudySession, body: EventIn) -> Ack:
@@ -528,14 +671,30 @@ def record_event(db: Session, sess: StudySession, body: EventIn) -> Ack:
     payload["client_id"] = client_id = body.client_id.lower()
 
     def insert(now: datetime) -> None:
-        db.add(PageEvent(client_id=client_id, session_id=sess.id, kind=body.kind, block=body.block,
-                         maze_position=body.maze_position, step=body.step,
-                         client_ts=body.client_ts, detail=body.detail, received_at=now))
+        db.add(
+            PageEvent(
+                client_id=client_id,
+                session_id=sess.id,
+                kind=body.kind,
+                block=body.block,
+                maze_position=body.maze_position,
+                step=body.step,
+                client_ts=body.client_ts,
+                detail=body.detail,
+                received_at=now,
+            )
+        )
 
     # Events are logged whatever the session's stage (a blur on the consent page is data too).
     return _idempotent(
-        db, sess, endpoint="events", natural_key=f"event {client_id}", payload=payload,
-        by_client_id=lambda: db.scalars(select(PageEvent).where(PageEvent.client_id == client_id)).one_or_none(),
+        db,
+        sess,
+        endpoint="events",
+        natural_key=f"event {client_id}",
+        payload=payload,
+        by_client_id=lambda: db.scalars(
+            select(PageEvent).where(PageEvent.client_id == client_id)
+        ).one_or_none(),
         by_natural_key=None,
         stored_hash=lambda row: payload_hash(_event_payload(row)),
         check_new=lambda: None,
@@ -558,21 +717,36 @@ def record_questionnaire(db: Session, sess: StudySession, body: QuestionnaireIn)
     assert assignment is not None
 
     def insert(now: datetime) -> None:
-        db.add(QuestionnaireResponse(
-            client_id=client_id, session_id=sess.id, block=body.block,
-            policy=assignment.policy_order[body.block - 1],
-            robot_color=assignment.robot_colors[body.block - 1],
-            anticipation=body.anticipation, logic=body.logic, surprise=body.surprise,
-            payload_hash=payload_hash(payload), received_at=now))
+        db.add(
+            QuestionnaireResponse(
+                client_id=client_id,
+                session_id=sess.id,
+                block=body.block,
+                policy=assignment.policy_order[body.block - 1],
+                robot_color=assignment.robot_colors[body.block - 1],
+                anticipation=body.anticipation,
+                logic=body.logic,
+                surprise=body.surprise,
+                payload_hash=payload_hash(payload),
+                received_at=now,
+            )
+        )
 
     return _idempotent(
-        db, sess, endpoint="questionnaire", natural_key=f"questionnaire block={body.block}",
+        db,
+        sess,
+        endpoint="questionnaire",
+        natural_key=f"questionnaire block={body.block}",
         payload=payload,
-        by_client_id=lambda: db.scalars(select(QuestionnaireResponse).where(
-            QuestionnaireResponse.client_id == client_id)).one_or_none(),
-        by_natural_key=lambda: db.scalars(select(QuestionnaireResponse).where(
-            QuestionnaireResponse.session_id == sess.id,
-            QuestionnaireResponse.block == body.block)).one_or_none(),
+        by_client_id=lambda: db.scalars(
+            select(QuestionnaireResponse).where(QuestionnaireResponse.client_id == client_id)
+        ).one_or_none(),
+        by_natural_key=lambda: db.scalars(
+            select(QuestionnaireResponse).where(
+                QuestionnaireResponse.session_id == sess.id,
+                QuestionnaireResponse.block == body.block,
+            )
+        ).one_or_none(),
         stored_hash=lambda row: row.payload_hash,
         check_new=lambda: _check_open(sess, "questionnaire"),
         insert=insert,
@@ -593,21 +767,39 @@ def record_final(db: Session, runtime: StudyRuntime, sess: StudySession, body: F
     for name in ("rank_anticipation", "rank_logic"):
         ranking = getattr(body, name)
         if sorted(ranking) != sorted(colors):
-            raise FieldError(name, f"must be a permutation of this session's robots: {', '.join(colors)}")
+            raise FieldError(
+                name, f"must be a permutation of this session's robots: {', '.join(colors)}"
+            )
 
     def insert(now: datetime) -> None:
-        db.add(FinalQuestionnaire(
-            client_id=client_id, session_id=sess.id, age=body.age, age_declined=body.age_declined,
-            gender=body.gender, gender_self_description=body.gender_self_description,
-            rank_anticipation=list(body.rank_anticipation), rank_logic=list(body.rank_logic),
-            comments=body.comments, payload_hash=payload_hash(payload), received_at=now))
+        db.add(
+            FinalQuestionnaire(
+                client_id=client_id,
+                session_id=sess.id,
+                age=body.age,
+                age_declined=body.age_declined,
+                gender=body.gender,
+                gender_self_description=body.gender_self_description,
+                rank_anticipation=list(body.rank_anticipation),
+                rank_logic=list(body.rank_logic),
+                comments=body.comments,
+                payload_hash=payload_hash(payload),
+                received_at=now,
+            )
+        )
 
     return _idempotent(
-        db, sess, endpoint="final", natural_key="final questionnaire", payload=payload,
-        by_client_id=lambda: db.scalars(select(FinalQuestionnaire).where(
-            FinalQuestionnaire.client_id == client_id)).one_or_none(),
-        by_natural_key=lambda: db.scalars(select(FinalQuestionnaire).where(
-            FinalQuestionnaire.session_id == sess.id)).one_or_none(),
+        db,
+        sess,
+        endpoint="final",
+        natural_key="final questionnaire",
+        payload=payload,
+        by_client_id=lambda: db.scalars(
+            select(FinalQuestionnaire).where(FinalQuestionnaire.client_id == client_id)
+        ).one_or_none(),
+        by_natural_key=lambda: db.scalars(
+            select(FinalQuestionnaire).where(FinalQuestionnaire.session_id == sess.id)
+        ).one_or_none(),
         stored_hash=lambda row: row.payload_hash,
         check_new=lambda: _check_open(sess, "final questionnaire"),
         insert=insert,
@@ -646,5 +838,7 @@ def complete(db: Session, runtime: StudyRuntime, sess: StudySession) -> dict[str
         log.info("session %s completed", sess.public_id)
     touch(sess)
     db.commit()
-    return {"completion_code": sess.completion_code,
-            "redirect_url": redirect_url(runtime, sess.completion_code)}
+    return {
+        "completion_code": sess.completion_code,
+        "redirect_url": redirect_url(runtime, sess.completion_code),
+    }

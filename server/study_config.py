@@ -16,13 +16,27 @@ from itertools import permutations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    ValidationError,
+    model_validator,
+)
 
-from solver import LayoutError, Grid, parse_grid
+from solver import Grid, LayoutError, parse_grid
 
 POLICY_NAMES = ("mdp_s", "mdp_b", "pred_action", "pred_state", "random")
 ORDER_LETTERS = "urdl"
-SOLVER_OPTIONS = {"epsilon", "p_slip", "gamma_maze", "gamma_firefighter", "softmax_tau", "mix_lambda"}
+SOLVER_OPTIONS = {
+    "epsilon",
+    "p_slip",
+    "gamma_maze",
+    "gamma_firefighter",
+    "softmax_tau",
+    "mix_lambda",
+}
 
 Name = Annotated[str, StringConstraints(pattern=r"^[A-Za-z][A-Za-z0-9_\-]{0,49}$")]
 Html = Annotated[str, StringConstraints(max_length=20_000)]
@@ -59,7 +73,7 @@ class Practice(_Strict):
     layout: str | None = None  # its own layout, else the maze of that name in [mazes]
     start: str | None = None
     policy: str = "random"
-    max_moves: int = Field(40, ge=1, le=1000)
+    max_moves: Annotated[int, Field(ge=1, le=1000)] = 40
     robot_color: Name = "gray"
 
 
@@ -86,10 +100,14 @@ class Questionnaire(_Strict):
     @model_validator(mode="after")
     def _check(self) -> Questionnaire:
         if len(self.likert_labels) != 7:
-            raise ValueError(f"likert_labels: 7 labels needed (a 7-point scale), got {len(self.likert_labels)}")
+            raise ValueError(
+                f"likert_labels: 7 labels needed (a 7-point scale), got {len(self.likert_labels)}"
+            )
         names = [i.name for i in self.items]
         if sorted(names) != ["anticipation", "logic", "surprise"]:
-            raise ValueError(f"items: anticipation, logic, surprise needed (each once), got {names}")
+            raise ValueError(
+                f"items: anticipation, logic, surprise needed (each once), got {names}"
+            )
         return self
 
 
@@ -137,7 +155,9 @@ class StudySection(_Strict):
     require_participant_id: bool = False
     # Fixed code (Prolific's study-wide code), or empty for a random code per session.
     completion_code: Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_\-]{0,64}$")] = ""
-    completion_redirect: Annotated[str, StringConstraints(max_length=500)] = ""  # "{code}" filled in
+    completion_redirect: Annotated[str, StringConstraints(max_length=500)] = (
+        ""  # "{code}" filled in
+    )
     practice: Practice = Practice()
     texts: Texts
     questionnaire: Questionnaire
@@ -149,14 +169,20 @@ class StudySection(_Strict):
             raise ValueError("policies: at least one block policy is needed")
         for p in self.policies:
             if p not in POLICY_NAMES:
-                raise ValueError(f"policies: unknown policy {p!r}; expected one of {', '.join(POLICY_NAMES)}")
+                raise ValueError(
+                    f"policies: unknown policy {p!r}; expected one of {', '.join(POLICY_NAMES)}"
+                )
         if len(set(self.policies)) != len(self.policies):
             raise ValueError(f"policies: each policy once per participant, got {self.policies}")
         for i, order in enumerate(self.policy_orders):
             if sorted(order) != sorted(self.policies):
-                raise ValueError(f"policy_orders[{i}]: {order} is not a permutation of {self.policies}")
+                raise ValueError(
+                    f"policy_orders[{i}]: {order} is not a permutation of {self.policies}"
+                )
         if not self.test_mazes or len(set(self.test_mazes)) != len(self.test_mazes):
-            raise ValueError(f"test_mazes: non-empty, no maze twice in a block, got {self.test_mazes}")
+            raise ValueError(
+                f"test_mazes: non-empty, no maze twice in a block, got {self.test_mazes}"
+            )
         n = len(self.test_mazes)
         seen: dict[int, str] = {}
         for maze, pos in self.fixed_positions.items():
@@ -167,7 +193,9 @@ class StudySection(_Strict):
             if pos in seen:
                 raise ValueError(f"fixed_positions: {seen[pos]} and {maze} both at position {pos}")
             seen[pos] = maze
-        if len(self.robot_colors) < len(self.policies) or len(set(self.robot_colors)) != len(self.robot_colors):
+        if len(self.robot_colors) < len(self.policies) or len(set(self.robot_colors)) != len(
+            self.robot_colors
+        ):
             raise ValueError(
                 f"robot_colors: {len(self.policies)} distinct colors needed (one per block), "
                 f"got {self.robot_colors}"
@@ -177,7 +205,9 @@ class StudySection(_Strict):
                 raise ValueError(f"colors: no CSS color for robot color {c!r}")
         if self.practice.policy.split(":")[0] not in POLICY_NAMES:
             raise ValueError(f"practice.policy: unknown policy {self.practice.policy!r}")
-        if self.completion_redirect and not self.completion_redirect.startswith(("https://", "http://")):
+        if self.completion_redirect and not self.completion_redirect.startswith(
+            ("https://", "http://")
+        ):
             raise ValueError("completion_redirect: must be an http(s) URL template with {code}")
         return self
 
@@ -263,24 +293,32 @@ def load_config(path: Path | str) -> LoadedConfig:
         entry = config.mazes.get(name)
         if entry is None:
             known = ", ".join(sorted(config.mazes)) or "none"
-            raise ConfigError(path, "study.test_mazes", f"no [mazes.{name}] table (the file has {known})")
+            raise ConfigError(
+                path, "study.test_mazes", f"no [mazes.{name}] table (the file has {known})"
+            )
         grids[name] = _grid(path, f"mazes.{name}", entry.layout, entry.start, name)
     if study.practice.enabled:
         p = study.practice
         if p.layout is not None:
             grids[p.maze] = _grid(path, "study.practice.layout", p.layout, p.start, p.maze)
         elif p.maze in config.mazes:
-            e = config.mazes[p.maze]
-            grids[p.maze] = _grid(path, f"mazes.{p.maze}", e.layout, p.start or e.start, p.maze)
+            entry = config.mazes[p.maze]
+            grids[p.maze] = _grid(
+                path, f"mazes.{p.maze}", entry.layout, p.start or entry.start, p.maze
+            )
         else:
-            raise ConfigError(path, "study.practice", f"maze {p.maze} has no layout and no [mazes.{p.maze}]")
+            raise ConfigError(
+                path, "study.practice", f"maze {p.maze} has no layout and no [mazes.{p.maze}]"
+            )
         if p.maze in study.test_mazes:
             raise ConfigError(path, "study.practice.maze", f"{p.maze} is also a test maze")
 
     orders = config.mdp_b.get("orders", [])
     if "mdp_b" in study.policies:
         if not isinstance(orders, list) or not orders:
-            raise ConfigError(path, "mdp_b.orders", "mdp_b is a block policy but no orderings are given")
+            raise ConfigError(
+                path, "mdp_b.orders", "mdp_b is a block policy but no orderings are given"
+            )
         for o in orders:
             if not isinstance(o, str) or sorted(o) != sorted(ORDER_LETTERS):
                 raise ConfigError(path, "mdp_b.orders", f"{o!r} is not a permutation of u r d l")
@@ -289,8 +327,16 @@ def load_config(path: Path | str) -> LoadedConfig:
 
     unknown = set(config.solver) - SOLVER_OPTIONS
     if unknown:
-        raise ConfigError(path, f"solver.{sorted(unknown)[0]}", f"unknown solver option; known: {', '.join(sorted(SOLVER_OPTIONS))}")
-    options = {k: v for k, v in config.solver.items() if k in {"epsilon", "p_slip", "softmax_tau", "mix_lambda"}}
+        raise ConfigError(
+            path,
+            f"solver.{sorted(unknown)[0]}",
+            f"unknown solver option; known: {', '.join(sorted(SOLVER_OPTIONS))}",
+        )
+    options = {
+        k: v
+        for k, v in config.solver.items()
+        if k in {"epsilon", "p_slip", "softmax_tau", "mix_lambda"}
+    }
     if "gamma_maze" in config.solver:
         options["gamma"] = config.solver["gamma_maze"]
 

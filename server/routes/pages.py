@@ -27,8 +27,10 @@ def _query_id(request: Request, name: str) -> str | None:
 
 
 def _message_page(status: int, message: str) -> HTMLResponse:
-    body = (f"<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>Study</title>"
-            f"</head><body><main><p>{html.escape(message)}</p></main></body></html>")
+    body = (
+        f'<!doctype html><html lang="en"><head><meta charset="utf-8"><title>Study</title>'
+        f"</head><body><main><p>{html.escape(message)}</p></main></body></html>"
+    )
     return HTMLResponse(body, status_code=status, headers={"Cache-Control": "no-store"})
 
 
@@ -49,11 +51,19 @@ def entry(request: Request, db: SessionDep, runtime: RuntimeDep) -> Response:
     except store.StoreError as e:
         return _message_page(e.status_code if e.status_code != 422 else 400, e.message)
     response = request.app.state.templates.TemplateResponse(
-        request, "study.html",
+        request,
+        "study.html",
         {"title": runtime.config.study.title, "asset_version": request.app.state.asset_version},
         headers={"Cache-Control": "no-store"},
     )
     if token is not None:
-        response.set_cookie(COOKIE_NAME, token, max_age=COOKIE_MAX_AGE_S, path="/", httponly=True,
-                            samesite="lax", secure=request.url.scheme == "https")
+        response.set_cookie(
+            COOKIE_NAME,
+            token,
+            max_age=COOKIE_MAX_AGE_S,
+            path="/",
+            httponly=True,
+            samesite="lax",
+            secure=request.url.scheme == "https",
+        )
     return response

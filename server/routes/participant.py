@@ -1,4 +1,4 @@
-"""The participant API of docs/api.md: the session state and every write, identity from the cookie."""
+"""The participant API of docs/api.md: session state, every write; identity = cookie."""
 
 from __future__ import annotations
 
@@ -19,7 +19,9 @@ def _ack(ack: store.Ack) -> JSONResponse:
 @router.get("/session")
 def get_session_state(db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep) -> JSONResponse:
     """The resume state: protocol texts, every trial with the steps already stored, progress."""
-    return JSONResponse(store.session_state(db, runtime, sess), headers={"Cache-Control": "no-store"})
+    return JSONResponse(
+        store.session_state(db, runtime, sess), headers={"Cache-Control": "no-store"}
+    )
 
 
 @router.post("/consent")
@@ -29,7 +31,9 @@ def post_consent(body: ConsentIn, db: SessionDep, sess: ParticipantDep) -> JSONR
 
 
 @router.post("/predictions")
-def post_prediction(body: PredictionIn, db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep) -> JSONResponse:
+def post_prediction(
+    body: PredictionIn, db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep
+) -> JSONResponse:
     """One arrow-key prediction; a retry gets the original acknowledgement."""
     return _ack(store.record_prediction(db, runtime, sess, body))
 
@@ -47,12 +51,16 @@ def post_questionnaire(body: QuestionnaireIn, db: SessionDep, sess: ParticipantD
 
 
 @router.post("/final")
-def post_final(body: FinalIn, db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep) -> JSONResponse:
+def post_final(
+    body: FinalIn, db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep
+) -> JSONResponse:
     """Age, gender and the two rankings of the robots."""
     return _ack(store.record_final(db, runtime, sess, body))
 
 
 @router.post("/complete")
-def post_complete(body: CompleteIn, db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep) -> JSONResponse:
+def post_complete(
+    body: CompleteIn, db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep
+) -> JSONResponse:
     """Finish: 409 listing what is missing, else the completion code and redirect URL."""
     return JSONResponse(store.complete(db, runtime, sess), headers={"Cache-Control": "no-store"})

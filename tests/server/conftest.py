@@ -95,9 +95,7 @@ class Harness:
 
 
 @pytest.fixture
-def make_harness(
-    tmp_path: Path, database_url: str
-) -> Iterator[Callable[..., Harness]]:
+def make_harness(tmp_path: Path, database_url: str) -> Iterator[Callable[..., Harness]]:
     """Build apps on this test's database; a config text (or path) per app."""
     stack: list[TestClient] = []
 
@@ -107,8 +105,13 @@ def make_harness(
             path.write_text(config, encoding="utf-8")
         else:
             path = config
-        s = Settings(data_dir=tmp_path / "data", database_url=database_url, study_config=path,
-                     debug=True, **settings)
+        s = Settings(
+            data_dir=tmp_path / "data",
+            database_url=database_url,
+            study_config=path,
+            debug=True,
+            **settings,
+        )
         app = create_app(s)
         main = TestClient(app)
         main.__enter__()
@@ -129,7 +132,9 @@ def new_id() -> str:
     return str(uuid.uuid4())
 
 
-def prediction(trial: dict[str, Any], step: int, key: str | None = None, **extra: Any) -> dict[str, Any]:
+def prediction(
+    trial: dict[str, Any], step: int, key: str | None = None, **extra: Any
+) -> dict[str, Any]:
     body = {
         "client_id": new_id(),
         "block": trial["block"],
@@ -169,8 +174,16 @@ def run_whole_study(c: TestClient) -> dict[str, Any]:
             assert r.status_code == 200, r.text
     n_blocks = max(t["block"] for t in state["trials"])
     for block in range(1, n_blocks + 1):
-        r = c.post("/api/questionnaire", json={"client_id": new_id(), "block": block,
-                                               "anticipation": 5, "logic": 6, "surprise": 2})
+        r = c.post(
+            "/api/questionnaire",
+            json={
+                "client_id": new_id(),
+                "block": block,
+                "anticipation": 5,
+                "logic": 6,
+                "surprise": 2,
+            },
+        )
         assert r.status_code == 200, r.text
     r = c.post("/api/final", json=final_body(state["protocol"]["robot_colors"]))
     assert r.status_code == 200, r.text

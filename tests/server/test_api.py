@@ -99,15 +99,21 @@ def test_trajectories_stored_before_shown_and_follow_psi(harness: Harness) -> No
     # Before the client asked for anything, the whole session is in the database.
     with harness.db() as db:
         sess = db.scalars(select(StudySession)).one()
-        rows = list(db.scalars(select(Trajectory).where(Trajectory.session_id == sess.id)
-                               .order_by(Trajectory.block, Trajectory.maze_position)))
+        rows = list(
+            db.scalars(
+                select(Trajectory)
+                .where(Trajectory.session_id == sess.id)
+                .order_by(Trajectory.block, Trajectory.maze_position)
+            )
+        )
         assignment = db.get(Assignment, sess.id)
         assert assignment is not None and assignment.seed >= 0
     assert len(rows) == 1 + 3 * len(rt.test_mazes)
     state = c.get("/api/session").json()
-    assert [(t["block"], t["maze_position"], t["maze"], t["cells"], t["actions"])
-            for t in state["trials"]] == [(t.block, t.maze_position, t.maze, t.cells, t.actions)
-                                          for t in rows]
+    assert [
+        (t["block"], t["maze_position"], t["maze"], t["cells"], t["actions"])
+        for t in state["trials"]
+    ] == [(t.block, t.maze_position, t.maze, t.cells, t.actions) for t in rows]
     assert "policy" not in json.dumps(state["trials"])  # blind design
     for t in rows:
         grid = rt.grids[t.maze]
@@ -142,8 +148,10 @@ def test_anonymous_and_required_participant_id(make_harness: Any) -> None:
 
 def test_prolific_parameters_are_stored(harness: Harness) -> None:
     c = harness.client()
-    r = c.get("/", params={"PROLIFIC_PID": "5f1a2b3c4d5e6f7a8b9c0d1e", "STUDY_ID": "st1",
-                           "SESSION_ID": "se1"})
+    r = c.get(
+        "/",
+        params={"PROLIFIC_PID": "5f1a2b3c4d5e6f7a8b9c0d1e", "STUDY_ID": "st1", "SESSION_ID": "se1"},
+    )
     assert r.status_code == 200
     with harness.db() as db:
         sess = db.scalars(select(StudySession)).one()
@@ -208,8 +216,12 @@ def test_questionnaire_final_and_event_idempotency(harness: Harness) -> None:
     a, b = c.post("/api/events", json=e), c.post("/api/events", json=e)
     assert a.status_code == 200 and a.content == b.content
     assert c.post("/api/events", json={**e, "kind": "focus"}).status_code == 409
-    assert (count(harness, QuestionnaireResponse), count(harness, FinalQuestionnaire),
-            count(harness, PageEvent), count(harness, SubmissionConflict)) == (1, 1, 1, 3)
+    assert (
+        count(harness, QuestionnaireResponse),
+        count(harness, FinalQuestionnaire),
+        count(harness, PageEvent),
+        count(harness, SubmissionConflict),
+    ) == (1, 1, 1, 3)
     with harness.db() as db:
         qrow = db.scalars(select(QuestionnaireResponse)).one()
         a_row = db.scalars(select(Assignment)).one()
@@ -253,8 +265,9 @@ def test_resume_same_browser_and_by_participant_id(harness: Harness) -> None:
 
 
 def test_complete_refuses_until_everything_is_stored(make_harness: Any) -> None:
-    h = make_harness(config_text(
-        completion_redirect='"https://app.prolific.com/submissions/complete?cc={code}"'))
+    h = make_harness(
+        config_text(completion_redirect='"https://app.prolific.com/submissions/complete?cc={code}"')
+    )
     c = h.participant("finisher")
     r = c.post("/api/complete", json={})
     assert r.status_code == 409
@@ -269,7 +282,8 @@ def test_complete_refuses_until_everything_is_stored(make_harness: Any) -> None:
     assert done.status_code == 200
     code = done.json()["completion_code"]
     assert code and done.json()["redirect_url"] == (
-        f"https://app.prolific.com/submissions/complete?cc={code}")
+        f"https://app.prolific.com/submissions/complete?cc={code}"
+    )
     assert c.post("/api/complete", json={}).json() == done.json()
     # coming back (another browser, same id) shows the completion, never a second run
     other = h.client()
@@ -293,7 +307,8 @@ def test_complete_reports_missing_steps_exactly(harness: Harness) -> None:
     r = c.post("/api/complete", json={})
     assert r.status_code == 409
     assert r.json()["missing"]["steps"] == [
-        {"block": traj.block, "maze_position": traj.maze_position, "steps": [row.step]}]
+        {"block": traj.block, "maze_position": traj.maze_position, "steps": [row.step]}
+    ]
     assert state["status"] == "in_progress"
 
 
@@ -334,7 +349,9 @@ def test_participant_cannot_read_or_write_another(harness: Harness) -> None:
     assert anon.get("/api/session").status_code == 401
     anon.cookies.set("pl_session", "forged-token")
     assert anon.get("/api/session").status_code == 401
-    assert anon.post("/api/predictions", json=prediction(state_a["trials"][1], 1)).status_code == 401
+    assert (
+        anon.post("/api/predictions", json=prediction(state_a["trials"][1], 1)).status_code == 401
+    )
     # an id in the body is not an identity
     assert b.post("/api/consent", json={"session_id": state_a["session_id"]}).status_code == 422
 
@@ -364,8 +381,12 @@ BAD_PREDICTIONS: list[tuple[str, dict[str, Any]]] = [
 ]
 
 
-@pytest.mark.parametrize(("field", "change"), BAD_PREDICTIONS, ids=[f"{f}={c}" for f, c in BAD_PREDICTIONS])
-def test_bad_prediction_is_refused_and_not_stored(harness: Harness, field: str, change: dict[str, Any]) -> None:
+@pytest.mark.parametrize(
+    ("field", "change"), BAD_PREDICTIONS, ids=[f"{f}={c}" for f, c in BAD_PREDICTIONS]
+)
+def test_bad_prediction_is_refused_and_not_stored(
+    harness: Harness, field: str, change: dict[str, Any]
+) -> None:
     c = consented(harness)
     trial = c.get("/api/session").json()["trials"][1]
     r = c.post("/api/predictions", json={**prediction(trial, 0), **change})
@@ -383,20 +404,36 @@ def test_step_beyond_trajectory_and_json_nan_literals(harness: Harness) -> None:
         raw = json.dumps(prediction(trial, 0)).replace("512.25", literal)
         r = c.post("/api/predictions", content=raw, headers={"content-type": "application/json"})
         assert r.status_code == 422 and "rt_ms" in r.json()["message"], literal
-    r = c.post("/api/predictions", content=b"{not json", headers={"content-type": "application/json"})
+    r = c.post(
+        "/api/predictions", content=b"{not json", headers={"content-type": "application/json"}
+    )
     assert r.status_code == 422
     assert count(harness, Prediction) == 0
 
 
 @pytest.mark.parametrize(
     ("field", "change"),
-    [("anticipation", {"anticipation": 0}), ("logic", {"logic": 8}), ("surprise", {"surprise": 3.5}),
-     ("surprise", {"surprise": True}), ("anticipation", {"anticipation": "5"}), ("block", {"block": 0}),
-     ("block", {"block": 4}), ("extra", {"extra": 1})],
+    [
+        ("anticipation", {"anticipation": 0}),
+        ("logic", {"logic": 8}),
+        ("surprise", {"surprise": 3.5}),
+        ("surprise", {"surprise": True}),
+        ("anticipation", {"anticipation": "5"}),
+        ("block", {"block": 0}),
+        ("block", {"block": 4}),
+        ("extra", {"extra": 1}),
+    ],
 )
 def test_bad_questionnaire(harness: Harness, field: str, change: dict[str, Any]) -> None:
     c = consented(harness)
-    body = {"client_id": new_id(), "block": 1, "anticipation": 5, "logic": 5, "surprise": 5, **change}
+    body = {
+        "client_id": new_id(),
+        "block": 1,
+        "anticipation": 5,
+        "logic": 5,
+        "surprise": 5,
+        **change,
+    }
     r = c.post("/api/questionnaire", json=body)
     assert r.status_code == 422 and field in r.json()["message"], r.text
     assert count(harness, QuestionnaireResponse) == 0
@@ -433,8 +470,12 @@ def test_bad_final_questionnaire(harness: Harness) -> None:
 
 @pytest.mark.parametrize(
     ("field", "change"),
-    [("kind", {"kind": "keylogger"}), ("detail", {"detail": "x" * 501}),
-     ("client_ts", {"client_ts": "nan"}), ("step", {"step": -3})],
+    [
+        ("kind", {"kind": "keylogger"}),
+        ("detail", {"detail": "x" * 501}),
+        ("client_ts", {"client_ts": "nan"}),
+        ("step", {"step": -3}),
+    ],
 )
 def test_bad_event(harness: Harness, field: str, change: dict[str, Any]) -> None:
     c = harness.participant()

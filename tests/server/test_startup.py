@@ -1,4 +1,4 @@
-"""Startup: config validation errors name file and key, config versions, SQLite pragmas, settings."""
+"""Startup: config validation errors name file and key, versions, pragmas, settings."""
 
 from __future__ import annotations
 
@@ -30,7 +30,11 @@ def _settings(tmp_path: Path, config: str, **kw: Any) -> Settings:
         ({"fixed_positions": "{ S2 = 3 }"}, "study.fixed_positions", "outside 1..2"),
         ({"fixed_positions": "{ S7 = 1 }"}, "study.fixed_positions", "S7"),
         ({"robot_colors": '["blue", "blue", "green"]'}, "study.robot_colors", "distinct"),
-        ({"policy_orders": '[["mdp_s", "mdp_s", "mdp_b"]]'}, "study.policy_orders[0]", "permutation"),
+        (
+            {"policy_orders": '[["mdp_s", "mdp_s", "mdp_b"]]'},
+            "study.policy_orders[0]",
+            "permutation",
+        ),
         ({"move_delay_ms": "-5"}, "study.move_delay_ms", "greater than or equal"),
         ({"order_balance": '"sometimes"'}, "study.order_balance", "all"),
         ({"bias_sampling": '"clever"'}, "study.bias_sampling", "uniform"),
@@ -38,7 +42,9 @@ def _settings(tmp_path: Path, config: str, **kw: Any) -> Settings:
         ({"completion_redirect": '"ftp://x/{code}"'}, "study.completion_redirect", "http"),
     ],
 )
-def test_invalid_config_stops_create_app(tmp_path: Path, change: dict[str, str], key: str, words: str) -> None:
+def test_invalid_config_stops_create_app(
+    tmp_path: Path, change: dict[str, str], key: str, words: str
+) -> None:
     settings = _settings(tmp_path, config_text(**change))
     with pytest.raises(ConfigError) as info:
         create_app(settings)
@@ -50,13 +56,21 @@ def test_invalid_config_stops_create_app(tmp_path: Path, change: dict[str, str],
 def test_invalid_layouts_and_tables(tmp_path: Path) -> None:
     cases = [
         (SHORT.read_text().replace("#S..G#", "#S..X#"), "mazes.S2"),
-        (SHORT.read_text().replace('orders = ["urdl", "rudl", "drul", "lurd"]', 'orders = ["uurd"]'),
-         "mdp_b.orders"),
-        (SHORT.read_text().replace('"strongly agree"]', '"strongly agree", "extra"]'),
-         "study.questionnaire.likert_labels"),
+        (
+            SHORT.read_text().replace(
+                'orders = ["urdl", "rudl", "drul", "lurd"]', 'orders = ["uurd"]'
+            ),
+            "mdp_b.orders",
+        ),
+        (
+            SHORT.read_text().replace('"strongly agree"]', '"strongly agree", "extra"]'),
+            "study.questionnaire.likert_labels",
+        ),
         (SHORT.read_text().replace("[solver]\n", "[solver]\nturbo = true\n"), "solver.turbo"),
-        (SHORT.read_text().replace("[study.texts]\n", "[study.texts]\nfooter_html = 1\n"),
-         "study.texts.footer_html"),
+        (
+            SHORT.read_text().replace("[study.texts]\n", "[study.texts]\nfooter_html = 1\n"),
+            "study.texts.footer_html",
+        ),
         ("[study\nid = 1", ""),
     ]
     for text, key in cases:
@@ -79,7 +93,9 @@ def test_paper_shape_config_loads(tmp_path: Path) -> None:
     assert loaded.bias_orders == ("urdl", "rudl", "drul", "lurd")
 
 
-def test_changed_config_with_participants_needs_a_new_version(tmp_path: Path, database_url: str) -> None:
+def test_changed_config_with_participants_needs_a_new_version(
+    tmp_path: Path, database_url: str
+) -> None:
     from fastapi.testclient import TestClient
 
     settings = _settings(tmp_path, config_text(), database_url=database_url)
@@ -94,27 +110,36 @@ def test_changed_config_with_participants_needs_a_new_version(tmp_path: Path, da
     with pytest.raises(Exception, match="bump its version"):
         with TestClient(create_app(edited)):
             pass
-    bumped = _settings(tmp_path, config_text(move_delay_ms="250", id='"short-v2"'),
-                       database_url=database_url)
+    bumped = _settings(
+        tmp_path, config_text(move_delay_ms="250", id='"short-v2"'), database_url=database_url
+    )
     with TestClient(create_app(bumped)) as c:
         engine = c.app.state.engine  # type: ignore[attr-defined]
         with c.app.state.sessionmaker() as db:  # type: ignore[attr-defined]
             studies = {s.config_id: s for s in db.scalars(select(Study))}
             assert set(studies) == {"short-v1", "short-v2"}
             assert studies["short-v1"].config_text == config_text()
-            n = db.scalars(select(Participant).where(Participant.study_id == studies["short-v1"].id)).all()
+            n = db.scalars(
+                select(Participant).where(Participant.study_id == studies["short-v1"].id)
+            ).all()
             assert len(n) == 1
         assert engine is not None
 
 
 def test_sqlite_pragmas(tmp_path: Path) -> None:
     engine = make_engine(f"sqlite:///{tmp_path / 'x.db'}", busy_timeout_ms=7000)
-    assert sqlite_pragmas(engine) == {"journal_mode": "wal", "synchronous": 2, "foreign_keys": 1,
-                                      "busy_timeout": 7000}
+    assert sqlite_pragmas(engine) == {
+        "journal_mode": "wal",
+        "synchronous": 2,
+        "foreign_keys": 1,
+        "busy_timeout": 7000,
+    }
     engine.dispose()
 
 
-def test_settings_secret_key_and_placeholders(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_settings_secret_key_and_placeholders(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.delenv("APP_SECRET_KEY", raising=False)
     a = Settings(data_dir=tmp_path)
     b = Settings(data_dir=tmp_path)
