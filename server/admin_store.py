@@ -25,8 +25,8 @@ from server.models import (
     Participant,
     Prediction,
     QuestionnaireResponse,
-    StudySession,
     Study,
+    StudySession,
     SubmissionConflict,
     Trajectory,
 )
@@ -140,11 +140,18 @@ def session_rts(db: Session) -> dict[int, list[tuple[int, int, int, float]]]:
     """Test-phase (block, maze_position, step, rt_ms) per session pk, in presentation order."""
     out: dict[int, list[tuple[int, int, int, float]]] = defaultdict(list)
     q = (
-        select(Prediction.session_id, Trajectory.block, Trajectory.maze_position, Prediction.step,
-               Prediction.rt_ms)
+        select(
+            Prediction.session_id,
+            Trajectory.block,
+            Trajectory.maze_position,
+            Prediction.step,
+            Prediction.rt_ms,
+        )
         .join(Trajectory, Prediction.trajectory_id == Trajectory.id)
         .where(Trajectory.phase == "test")
-        .order_by(Prediction.session_id, Trajectory.block, Trajectory.maze_position, Prediction.step)
+        .order_by(
+            Prediction.session_id, Trajectory.block, Trajectory.maze_position, Prediction.step
+        )
     )
     for sid, block, pos, step, rt in db.execute(q).yield_per(YIELD_PER):
         out[sid].append((block, pos, step, rt))
@@ -218,12 +225,16 @@ def count_rows(db: Session, table: str) -> int:
 
 def iter_predictions(db: Session) -> Iterator[dict[str, Any]]:
     q = (
-        select(Prediction, Trajectory, StudySession.public_id, Participant.external_id, Study.config_id)
+        select(
+            Prediction, Trajectory, StudySession.public_id, Participant.external_id, Study.config_id
+        )
         .join(Trajectory, Prediction.trajectory_id == Trajectory.id)
         .join(StudySession, Prediction.session_id == StudySession.id)
         .join(Participant, StudySession.participant_id == Participant.id)
         .join(Study, Participant.study_id == Study.id)
-        .order_by(Prediction.session_id, Trajectory.block, Trajectory.maze_position, Prediction.step)
+        .order_by(
+            Prediction.session_id, Trajectory.block, Trajectory.maze_position, Prediction.step
+        )
         .execution_options(yield_per=YIELD_PER)
     )
     for p, t, session_id, participant_id, config_id in db.execute(q):
@@ -312,7 +323,9 @@ def iter_finals(db: Session) -> Iterator[dict[str, Any]]:
 
 def iter_sessions(db: Session) -> Iterator[dict[str, Any]]:
     counts = dict(
-        db.execute(select(Prediction.session_id, func.count()).group_by(Prediction.session_id)).all()
+        db.execute(
+            select(Prediction.session_id, func.count()).group_by(Prediction.session_id)
+        ).all()
     )
     blurs = dict(
         db.execute(
@@ -394,8 +407,13 @@ def load_analysis_rows(
             bias_order=t.bias_order,
         )
     pq = (
-        select(Prediction.trajectory_id, Prediction.step, Prediction.cell, Prediction.correct,
-               Prediction.rt_ms)
+        select(
+            Prediction.trajectory_id,
+            Prediction.step,
+            Prediction.cell,
+            Prediction.correct,
+            Prediction.rt_ms,
+        )
         .where(Prediction.session_id.in_(ids))
         .order_by(Prediction.trajectory_id, Prediction.step)
     )

@@ -248,7 +248,9 @@ def table1(
 # ---- heatmaps -------------------------------------------------------------------------------
 
 
-def heatmap_cells(trajectories: Sequence[TrajectoryRow], options: AnalysisOptions) -> dict[str, Any]:
+def heatmap_cells(
+    trajectories: Sequence[TrajectoryRow], options: AnalysisOptions
+) -> dict[str, Any]:
     """Per-cell values of one maze x policy over the given (included) trajectories.
 
     visit_rate = #visits / #participants; error_rate = #errors / #visits;
@@ -292,7 +294,9 @@ def questionnaire_summary(
         sel = [r for r in rows if r.policy == policy]
         for item in ITEMS:
             xs = [float(getattr(r, item)) for r in sel]
-            out.append({"policy": policy, "item": item, "mean": mean(xs), "se": se(xs), "n": len(xs)})
+            out.append(
+                {"policy": policy, "item": item, "mean": mean(xs), "se": se(xs), "n": len(xs)}
+            )
     return out
 
 

@@ -90,7 +90,9 @@ def ensure_credential(db: Session, settings: Any) -> str | None:
     return generated
 
 
-def bootstrap_admin(session_factory: Callable[[], Session], settings: Any, base_url: str = "") -> None:
+def bootstrap_admin(
+    session_factory: Callable[[], Session], settings: Any, base_url: str = ""
+) -> None:
     """At startup: store the password's hash; log the login (and a generated password, once)."""
     with session_factory() as db:
         generated = ensure_credential(db, settings)
@@ -223,7 +225,9 @@ class AdminPrincipal:
         return f"admin-session:{self.session_pk}" if self.kind == "session" else "admin-token"
 
 
-def _refuse(request: Request, status: int = 401, detail: str = "admin login required") -> HTTPException:
+def _refuse(
+    request: Request, status: int = 401, detail: str = "admin login required"
+) -> HTTPException:
     if request.url.path.startswith("/admin") and request.method in SAFE_METHODS:
         return HTTPException(status_code=303, detail=detail, headers={"Location": "/admin/login"})
     headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
@@ -264,8 +268,10 @@ async def check_csrf(request: Request, principal: AdminPrincipal) -> None:
             form = await request.form()  # cached by Starlette: the handler reads it again
             value = form.get(CSRF_FIELD)
             sent = value if isinstance(value, str) else None
-    if not sent or not principal.csrf_token or not hmac.compare_digest(
-        sent.encode(), principal.csrf_token.encode()
+    if (
+        not sent
+        or not principal.csrf_token
+        or not hmac.compare_digest(sent.encode(), principal.csrf_token.encode())
     ):
         raise HTTPException(status_code=403, detail="CSRF token missing or invalid")
 

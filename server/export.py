@@ -36,20 +36,36 @@ CODEBOOK: dict[str, dict[str, tuple[str, str, str]]] = {
         "phase": ("string", "", "practice | test"),
         "block": ("integer", "", "0 = practice, then 1..n in presentation order"),
         "policy": ("string", "", "robot policy of the block: mdp_s | mdp_b | pred_action | random"),
-        "bias_order": ("string", "", "mdp_b action ordering of this trajectory (e.g. urdl), else empty"),
+        "bias_order": (
+            "string",
+            "",
+            "mdp_b action ordering of this trajectory (e.g. urdl), else empty",
+        ),
         "robot_color": ("string", "", "robot color shown to the participant"),
         "maze": ("string", "", "maze name (M1..M7, practice maze)"),
         "maze_position": ("integer", "", "0-based position of the maze within its block"),
         "step": ("integer", "", "0-based step along the trajectory; 0 = the maze's first response"),
-        "cell": ("string", "", "robot's cell when the prediction was asked (paper name, row 0 at bottom)"),
+        "cell": (
+            "string",
+            "",
+            "robot's cell when the prediction was asked (paper name, row 0 at bottom)",
+        ),
         "robot_action": ("string", "", "the robot's next move: up | down | left | right"),
         "predicted_action": ("string", "", "the participant's arrow key"),
         "correct": ("boolean", "", "predicted_action == robot_action"),
         "rt_ms": ("number", "ms", "response time: key_ts - onset_ts"),
-        "onset_ts": ("number", "ms", "rAF timestamp of the frame painting the robot (performance clock)"),
+        "onset_ts": (
+            "number",
+            "ms",
+            "rAF timestamp of the frame painting the robot (performance clock)",
+        ),
         "key_ts": ("number", "ms", "keydown event.timeStamp (performance clock)"),
         "time_origin": ("number", "ms since epoch", "performance.timeOrigin of the page"),
-        "early_presses": ("integer", "count", "arrow presses before the robot's position was painted"),
+        "early_presses": (
+            "integer",
+            "count",
+            "arrow presses before the robot's position was painted",
+        ),
         "received_at": ("datetime", "UTC ISO 8601", "server receipt time"),
         "first_step": ("boolean", "", "step == 0 (excluded from the paper's analysis)"),
         "client_id": ("string", "", "client UUID of the response (idempotency key)"),
@@ -72,8 +88,16 @@ CODEBOOK: dict[str, dict[str, tuple[str, str, str]]] = {
         "age_declined": ("boolean", "", "the participant declined to give an age"),
         "gender": ("string", "", "configured gender value"),
         "gender_self_description": ("string", "", "free text, if given"),
-        "rank_anticipation": ("string", "", "policies from easiest to most difficult to anticipate, '>'-separated"),
-        "rank_logic": ("string", "", "policies from most logical to most unexpected, '>'-separated"),
+        "rank_anticipation": (
+            "string",
+            "",
+            "policies from easiest to most difficult to anticipate, '>'-separated",
+        ),
+        "rank_logic": (
+            "string",
+            "",
+            "policies from most logical to most unexpected, '>'-separated",
+        ),
         "rank_anticipation_colors": ("string", "", "the same ranking as robot colors"),
         "rank_logic_colors": ("string", "", "the same ranking as robot colors"),
         "comments": ("string", "", "free text comments"),
@@ -222,7 +246,9 @@ class _Sink(io.RawIOBase):
         return data
 
 
-def stream_bundle(factory: SessionFactory, config_text: str | None, config_id: str | None) -> Iterator[bytes]:
+def stream_bundle(
+    factory: SessionFactory, config_text: str | None, config_id: str | None
+) -> Iterator[bytes]:
     """bundle.zip: every table as CSV and JSON, codebook.csv, the study configs, manifest.json
     (solver version, row counts, SHA-256 per file) and SHA256SUMS."""
     sink = _Sink()
@@ -246,7 +272,9 @@ def stream_bundle(factory: SessionFactory, config_text: str | None, config_id: s
             columns = list(CODEBOOK[table])
             for fmt in ("csv", "json"):
                 counter = _Counter(_rows(factory, table))
-                chunks = csv_chunks(counter, columns) if fmt == "csv" else json_chunks(counter, columns)
+                chunks = (
+                    csv_chunks(counter, columns) if fmt == "csv" else json_chunks(counter, columns)
+                )
                 yield from add(f"{table}.{fmt}", chunks)
                 counts[table] = counter.n
         yield from add("codebook.csv", [codebook_csv()])
@@ -258,7 +286,9 @@ def stream_bundle(factory: SessionFactory, config_text: str | None, config_id: s
         for cid, chash, text, _ in studies:
             yield from add(f"study_configs/{cid}-{chash[:12]}.toml", [text.encode("utf-8")])
         if config_text is not None and not studies:
-            yield from add(f"study_configs/{config_id or 'current'}.toml", [config_text.encode("utf-8")])
+            yield from add(
+                f"study_configs/{config_id or 'current'}.toml", [config_text.encode("utf-8")]
+            )
         manifest = {
             "created_at": datetime.now(UTC).isoformat(),
             "solver_version": solver_version(),

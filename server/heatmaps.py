@@ -36,7 +36,9 @@ def _cell_name(x: int, y: int) -> str:
     return f"{letters}{y}"
 
 
-def inner_value(kind: str, cell: Mapping[str, Any] | None, model_error: float | None) -> float | None:
+def inner_value(
+    kind: str, cell: Mapping[str, Any] | None, model_error: float | None
+) -> float | None:
     """The inner square's intensity in [0, 1] (None: no square); > 1 means "above the cap" (black)."""
     if kind == "model":
         return None if model_error is None else max(0.0, min(1.0, model_error))

@@ -95,12 +95,17 @@ class Observer:
         psi = self.psi(layout)
         options = (psi or {}).get(cell) or list(ACTION_KEYS)
         if self.kind == "biased":
-            return next(a for a in self.order if a in options) if set(options) & set(self.order) else options[0]
+            return (
+                next(a for a in self.order if a in options)
+                if set(options) & set(self.order)
+                else options[0]
+            )
         return options[int(self.rng.integers(len(options)))]
 
 
-def response_time(rng: np.random.Generator, median_ms: float = 450.0, sigma: float = 0.35,
-                  p_reflex: float = 0.05) -> float:
+def response_time(
+    rng: np.random.Generator, median_ms: float = 450.0, sigma: float = 0.35, p_reflex: float = 0.05
+) -> float:
     """A human-like RT in ms: lognormal around the median, sometimes a reflex (80-150 ms)."""
     if rng.random() < p_reflex:
         return float(rng.uniform(80.0, 149.0))
@@ -132,8 +137,13 @@ def _check(resp: httpx.Response, what: str) -> dict[str, Any]:
 
 
 async def run_participant(
-    base_url: str, participant_id: str, observer: Observer, rng: np.random.Generator,
-    *, transport: httpx.AsyncBaseTransport | None = None, blur_p: float = 0.1,
+    base_url: str,
+    participant_id: str,
+    observer: Observer,
+    rng: np.random.Generator,
+    *,
+    transport: httpx.AsyncBaseTransport | None = None,
+    blur_p: float = 0.1,
 ) -> ParticipantResult:
     """One whole study run through the HTTP API."""
     result = ParticipantResult(participant_id)
@@ -181,25 +191,44 @@ async def run_participant(
                 result.errors += wrong
                 block_errors.setdefault(block, []).append(wrong)
             if rng.random() < blur_p:
-                await _request(client, "POST", "/api/events", json={
-                    "client_id": str(uuid.uuid4()), "kind": "blur", "block": block,
-                    "maze_position": int(trial["maze_position"]), "client_ts": clock})
+                await _request(
+                    client,
+                    "POST",
+                    "/api/events",
+                    json={
+                        "client_id": str(uuid.uuid4()),
+                        "kind": "blur",
+                        "block": block,
+                        "maze_position": int(trial["maze_position"]),
+                        "client_ts": clock,
+                    },
+                )
             last_of_block = i + 1 == len(trials) or int(trials[i + 1]["block"]) != block
             if block >= 1 and last_of_block and block not in done_q:
                 errs = block_errors.get(block, [0])
                 ease = int(np.clip(round(7 - 12 * (sum(errs) / max(1, len(errs)))), 1, 7))
                 body = {
-                    "client_id": str(uuid.uuid4()), "block": block, "anticipation": ease,
-                    "logic": int(rng.integers(1, 8)), "surprise": int(np.clip(8 - ease, 1, 7)),
+                    "client_id": str(uuid.uuid4()),
+                    "block": block,
+                    "anticipation": ease,
+                    "logic": int(rng.integers(1, 8)),
+                    "surprise": int(np.clip(8 - ease, 1, 7)),
                 }
-                _check(await _request(client, "POST", "/api/questionnaire", json=body), "questionnaire")
+                _check(
+                    await _request(client, "POST", "/api/questionnaire", json=body), "questionnaire"
+                )
         if not state.get("final_done"):
             colors = [block_color[b] for b in sorted(block_color) if b >= 1]
             by_ease = sorted(
                 colors,
-                key=lambda c: (np.mean(block_errors.get(_block_of(block_color, c), [0])), rng.random()),
+                key=lambda c: (
+                    np.mean(block_errors.get(_block_of(block_color, c), [0])),
+                    rng.random(),
+                ),
             )
-            logic = list(by_ease) if rng.random() < 0.7 else [str(c) for c in rng.permutation(colors)]
+            logic = (
+                list(by_ease) if rng.random() < 0.7 else [str(c) for c in rng.permutation(colors)]
+            )
             genders = state.get("protocol", {}).get("genders") or [{"value": "female"}]
             body = {
                 "client_id": str(uuid.uuid4()),
@@ -247,7 +276,10 @@ async def simulate(
         async with sem:
             try:
                 return await run_participant(
-                    base_url, pid, Observer(observer, rng), rng,
+                    base_url,
+                    pid,
+                    Observer(observer, rng),
+                    rng,
                     transport=transport_factory() if transport_factory else None,
                 )
             except Exception as exc:  # noqa: BLE001 - reported per participant
@@ -266,8 +298,12 @@ def run(base_url: str, participants: int, **kw: Any) -> SimulationReport:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m server.simulate", description=__doc__.split("\n")[0])
-    ap.add_argument("--url", required=True, help="base URL of the running study, e.g. http://127.0.0.1:8000")
+    ap = argparse.ArgumentParser(
+        prog="python -m server.simulate", description=__doc__.split("\n")[0]
+    )
+    ap.add_argument(
+        "--url", required=True, help="base URL of the running study, e.g. http://127.0.0.1:8000"
+    )
     ap.add_argument("--participants", type=int, required=True)
     ap.add_argument("--observer", choices=OBSERVERS, default="model")
     ap.add_argument("--seed", type=int, default=0)
@@ -276,8 +312,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--prefix", default="sim", help="participant id prefix")
     args = ap.parse_args(argv)
     report = run(
-        args.url, args.participants, observer=args.observer, seed=args.seed,
-        concurrency=args.concurrency, timeout_s=args.timeout, id_prefix=args.prefix,
+        args.url,
+        args.participants,
+        observer=args.observer,
+        seed=args.seed,
+        concurrency=args.concurrency,
+        timeout_s=args.timeout,
+        id_prefix=args.prefix,
     )
     summary = report.as_dict()
     print(json.dumps({k: v for k, v in summary.items() if k != "participants"}))

@@ -20,8 +20,13 @@ from server.charts import questionnaire_chart
 from server.deps import ReadSessionDep, RuntimeDep, SessionDep, SettingsDep
 from server.heatmaps import KINDS, render_heatmap
 from server.models import AdminSession
-from server.routes.admin_api import Target, analysis_options, apply_action, run_analysis, status_data
-
+from server.routes.admin_api import (
+    Target,
+    analysis_options,
+    apply_action,
+    run_analysis,
+    status_data,
+)
 
 
 @asynccontextmanager
@@ -57,8 +62,13 @@ def login_page(request: Request, error: str | None = None) -> Response:
         request, "admin/login.html", {"login_token": token, "error": error}
     )
     resp.set_cookie(
-        auth.LOGIN_COOKIE, token, max_age=3600, httponly=True, samesite="strict",
-        secure=auth.is_https(request), path="/admin",
+        auth.LOGIN_COOKIE,
+        token,
+        max_age=3600,
+        httponly=True,
+        samesite="strict",
+        secure=auth.is_https(request),
+        path="/admin",
     )
     return resp
 
@@ -76,8 +86,9 @@ def login(
     address = auth.client_address(request)
     if not throttle.allowed(address):
         retry = throttle.retry_after(address)
-        raise HTTPException(429, f"too many failed logins; retry in {retry} s",
-                            headers={"Retry-After": str(retry)})
+        raise HTTPException(
+            429, f"too many failed logins; retry in {retry} s", headers={"Retry-After": str(retry)}
+        )
     cookie = request.cookies.get(auth.LOGIN_COOKIE, "")
     if not cookie or not login_token or not hmac.compare_digest(cookie, login_token):
         raise HTTPException(403, "login form expired: reload the login page")
@@ -172,8 +183,14 @@ def analysis_page(
             render_heatmap(rows, hm, kind, title=f"{hm['maze']} {hm['policy']}: {KINDS[kind][1]}")
             for kind in ("error", "model", "rt", "reflex")
         ]
-        heatmaps.append({"maze": hm["maze"], "policy": hm["policy"],
-                         "participants": hm["participants"], "svgs": svgs})
+        heatmaps.append(
+            {
+                "maze": hm["maze"],
+                "policy": hm["policy"],
+                "participants": hm["participants"],
+                "svgs": svgs,
+            }
+        )
     return templates(request).TemplateResponse(
         request,
         "admin/analysis.html",

@@ -60,7 +60,9 @@ def run_analysis(db: Session, runtime: StudyRuntime, options: AnalysisOptions) -
     return result
 
 
-def status_data(db: Session, runtime: StudyRuntime | None, abandon_minutes: int | None) -> dict[str, Any]:
+def status_data(
+    db: Session, runtime: StudyRuntime | None, abandon_minutes: int | None
+) -> dict[str, Any]:
     """The dashboard: sessions with derived status and flags, counts per policy order, studies."""
     now = datetime.now(UTC)
     minutes = abandon_minutes or (runtime.config.study.abandon_after_minutes if runtime else 60)
@@ -115,8 +117,12 @@ def status_data(db: Session, runtime: StudyRuntime | None, abandon_minutes: int 
             for o, c in by_order.items()
         ],
         "studies": [
-            {"config_id": st.config_id, "content_hash": st.content_hash,
-             "solver_version": st.solver_version, "created_at": _iso(admin_store.as_utc(st.created_at))}
+            {
+                "config_id": st.config_id,
+                "content_hash": st.content_hash,
+                "solver_version": st.solver_version,
+                "created_at": _iso(admin_store.as_utc(st.created_at)),
+            }
             for st in admin_store.study_rows(db)
         ],
         "sessions": out_sessions,
@@ -137,7 +143,9 @@ class Target(BaseModel):
     reason: Annotated[str | None, Field(max_length=500)] = None
 
 
-def apply_action(db: Session, principal: AdminPrincipal, action: str, target: Target) -> dict[str, Any]:
+def apply_action(
+    db: Session, principal: AdminPrincipal, action: str, target: Target
+) -> dict[str, Any]:
     """Withdraw (status, data kept) or delete (participant and all rows), with an audit record."""
     given = [v for v in (target.session_id, target.participant_id, target.prolific_pid) if v]
     if len(given) != 1:
@@ -151,8 +159,10 @@ def apply_action(db: Session, principal: AdminPrincipal, action: str, target: Ta
     if not sessions:
         raise HTTPException(404, "no matching participant or session")
     label = (
-        f"session:{target.session_id}" if target.session_id
-        else f"participant:{target.participant_id}" if target.participant_id
+        f"session:{target.session_id}"
+        if target.session_id
+        else f"participant:{target.participant_id}"
+        if target.participant_id
         else f"prolific:{target.prolific_pid}"
     )
     ids = [s.public_id for s in sessions]

@@ -63,8 +63,11 @@ def login(c: TestClient, password: str = ADMIN_PASSWORD) -> str:
     page = c.get("/admin/login")
     token = re.search(r'name="login_token" value="([^"]+)"', page.text)
     assert token, page.text
-    r = c.post("/admin/login", data={"password": password, "login_token": token.group(1)},
-               follow_redirects=False)
+    r = c.post(
+        "/admin/login",
+        data={"password": password, "login_token": token.group(1)},
+        follow_redirects=False,
+    )
     assert r.status_code == 303, r.text
     dash = c.get("/admin")
     assert dash.status_code == 200, dash.text
@@ -81,8 +84,9 @@ class ThreadServer:
 
         self.port = free_port()
         self.base_url = f"http://127.0.0.1:{self.port}"
-        config = uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning",
-                                lifespan="on")
+        config = uvicorn.Config(
+            app, host="127.0.0.1", port=self.port, log_level="warning", lifespan="on"
+        )
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
 

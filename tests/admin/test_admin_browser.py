@@ -24,11 +24,23 @@ def test_login_dashboard_and_analysis(
             page = browser.new_page()
             problems: list[str] = []
             page.on("pageerror", lambda e: problems.append(str(e)))
-            page.on("console", lambda m: problems.append(m.text)
-                    if m.type == "error" and "Content Security Policy" in m.text else None)
+            page.on(
+                "console",
+                lambda m: (
+                    problems.append(m.text)
+                    if m.type == "error" and "Content Security Policy" in m.text
+                    else None
+                ),
+            )
             # Any failed request but the browser's own favicon probe is a problem (CSP, 404 asset).
-            page.on("response", lambda r: problems.append(f"{r.status} {r.url}")
-                    if r.status >= 400 and not r.url.endswith("/favicon.ico") else None)
+            page.on(
+                "response",
+                lambda r: (
+                    problems.append(f"{r.status} {r.url}")
+                    if r.status >= 400 and not r.url.endswith("/favicon.ico")
+                    else None
+                ),
+            )
             page.goto(f"{server.base_url}/admin")
             assert page.url.endswith("/admin/login")
             page.fill("[data-testid=admin-password]", ADMIN_PASSWORD)
@@ -38,7 +50,9 @@ def test_login_dashboard_and_analysis(
             stamp = page.text_content("#updated")
             # The poller (static/admin/dashboard.js) refreshes the table every 5 s.
             page.wait_for_function(
-                "s => document.getElementById('updated').textContent !== s", arg=stamp, timeout=15000
+                "s => document.getElementById('updated').textContent !== s",
+                arg=stamp,
+                timeout=15000,
             )
             assert page.locator("#sessions tbody tr").count() == 3
             page.goto(f"{server.base_url}/admin/analysis")

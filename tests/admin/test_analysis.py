@@ -89,36 +89,82 @@ def build(db: Session) -> None:
         part = Participant(study_id=study.id, external_id=pid)
         db.add(part)
         db.flush()
-        sess = StudySession(public_id=f"s-{pid}", participant_id=part.id, token_hash=f"t{pid}",
-                            status=status)
+        sess = StudySession(
+            public_id=f"s-{pid}", participant_id=part.id, token_hash=f"t{pid}", status=status
+        )
         db.add(sess)
         db.flush()
-        db.add(Assignment(session_id=sess.id, order_index=0, policy_order=ORDER,
-                          maze_orders=[MAZES] * 3, robot_colors=COLORS, seed=1))
+        db.add(
+            Assignment(
+                session_id=sess.id,
+                order_index=0,
+                policy_order=ORDER,
+                maze_orders=[MAZES] * 3,
+                robot_colors=COLORS,
+                seed=1,
+            )
+        )
         for pos, (maze, wrong) in enumerate(zip(MAZES, (wrong_a, wrong_b), strict=True)):
-            t = Trajectory(session_id=sess.id, phase="test", block=1, maze_position=pos, maze=maze,
-                           policy="mdp_s", robot_color="blue", cells=CELLS, actions=ACTIONS)
+            t = Trajectory(
+                session_id=sess.id,
+                phase="test",
+                block=1,
+                maze_position=pos,
+                maze=maze,
+                policy="mdp_s",
+                robot_color="blue",
+                cells=CELLS,
+                actions=ACTIONS,
+            )
             db.add(t)
             db.flush()
             steps = range(2) if pid == "p6" else range(4)
             for step in steps:
                 n += 1
-                db.add(Prediction(
-                    client_id=f"c{n}", session_id=sess.id, trajectory_id=t.id, step=step,
-                    cell=CELLS[step], predicted_action="up" if step in wrong else "right",
-                    robot_action="right", correct=step not in wrong, rt_ms=rts[step],
-                    onset_ts=1000.0, key_ts=1000.0 + rts[step], time_origin=1.7e12,
-                    payload_hash="x"))
+                db.add(
+                    Prediction(
+                        client_id=f"c{n}",
+                        session_id=sess.id,
+                        trajectory_id=t.id,
+                        step=step,
+                        cell=CELLS[step],
+                        predicted_action="up" if step in wrong else "right",
+                        robot_action="right",
+                        correct=step not in wrong,
+                        rt_ms=rts[step],
+                        onset_ts=1000.0,
+                        key_ts=1000.0 + rts[step],
+                        time_origin=1.7e12,
+                        payload_hash="x",
+                    )
+                )
         if pid in LIKERT:
-            db.add(QuestionnaireResponse(client_id=f"q{pid}", session_id=sess.id, block=1,
-                                         policy="mdp_s", robot_color="blue",
-                                         anticipation=LIKERT[pid], logic=5, surprise=3,
-                                         payload_hash="x"))
+            db.add(
+                QuestionnaireResponse(
+                    client_id=f"q{pid}",
+                    session_id=sess.id,
+                    block=1,
+                    policy="mdp_s",
+                    robot_color="blue",
+                    anticipation=LIKERT[pid],
+                    logic=5,
+                    surprise=3,
+                    payload_hash="x",
+                )
+            )
         if pid in RANKS:
             colors = [COLORS[ORDER.index(p)] for p in RANKS[pid]]
-            db.add(FinalQuestionnaire(client_id=f"f{pid}", session_id=sess.id, age=30,
-                                      gender="female", rank_anticipation=colors,
-                                      rank_logic=list(reversed(colors)), payload_hash="x"))
+            db.add(
+                FinalQuestionnaire(
+                    client_id=f"f{pid}",
+                    session_id=sess.id,
+                    age=30,
+                    gender="female",
+                    rank_anticipation=colors,
+                    rank_logic=list(reversed(colors)),
+                    payload_hash="x",
+                )
+            )
     db.commit()
 
 
@@ -134,9 +180,17 @@ def dataset(tmp_path: Path) -> Any:
 
 def run(dataset: Any, **opts: Any) -> dict[str, Any]:
     trajectories, questionnaires, rankings, pids = dataset
-    return analyze(trajectories, questionnaires, rankings, model=StubModel(), mazes=MAZES,
-                   goals={m: ["F1"] for m in MAZES}, starts={m: "B1" for m in MAZES},
-                   options=AnalysisOptions(**opts), participant_ids=pids)
+    return analyze(
+        trajectories,
+        questionnaires,
+        rankings,
+        model=StubModel(),
+        mazes=MAZES,
+        goals={m: ["F1"] for m in MAZES},
+        starts={m: "B1" for m in MAZES},
+        options=AnalysisOptions(**opts),
+        participant_ids=pids,
+    )
 
 
 def row(result: dict[str, Any], policy: str, maze: str) -> dict[str, Any]:
@@ -192,7 +246,9 @@ def test_table1_rows_and_concatenation(dataset: Any) -> None:
     assert cat["err_h_sd"] == pytest.approx(math.sqrt(2 / 3))
     assert cat["rt_ms"] == pytest.approx(450.0)
     assert cat["rt_ms_sd"] == pytest.approx(math.sqrt(50000 / 3))
-    assert cat["steps"] == 6.0 and cat["err_p"] == 2.0 and cat["err_p_counted"] == pytest.approx(1.75)
+    assert (
+        cat["steps"] == 6.0 and cat["err_p"] == 2.0 and cat["err_p_counted"] == pytest.approx(1.75)
+    )
     # No data and no model numbers for the other policies.
     other = row(r, "mdp_b", "⊕")
     assert other["n"] == 0 and other["err_h"] is None and other["err_p"] is None
@@ -217,8 +273,14 @@ def test_heatmap_cells(dataset: Any) -> None:
     cells = hm["cells"]
     assert "B1" not in cells  # first responses excluded
     # C1 = step 1: wrong only for p4; RT 100 (p1), 400, 600, 200 -> 325; one reflex (<150) of 4
-    assert cells["C1"] == {"visits": 4, "errors": 1, "visit_rate": 1.0, "error_rate": 0.25,
-                           "mean_rt_ms": 325.0, "reflex_rate": 0.25}
+    assert cells["C1"] == {
+        "visits": 4,
+        "errors": 1,
+        "visit_rate": 1.0,
+        "error_rate": 0.25,
+        "mean_rt_ms": 325.0,
+        "reflex_rate": 0.25,
+    }
     # D1 = step 2: wrong for p1 and p4; RT 500 400 600 300 -> 450
     assert cells["D1"]["error_rate"] == 0.5 and cells["D1"]["mean_rt_ms"] == 450.0
     # E1 = step 3: wrong for p3; RT 900 400 600 400 -> 575
@@ -228,7 +290,9 @@ def test_heatmap_cells(dataset: Any) -> None:
     svg = str(render_heatmap(LAYOUT, hm, "error"))
 
     def value(cell: str, text: str = svg) -> str:
-        return re.search(rf'data-cell="{cell}" data-visit="([^"]*)" data-value="([^"]*)"', text).groups()
+        return re.search(
+            rf'data-cell="{cell}" data-visit="([^"]*)" data-value="([^"]*)"', text
+        ).groups()
 
     assert value("C1") == ("1", "0.25")
     assert value("B1") == ("0", "")  # no visit: no inner square
@@ -243,20 +307,25 @@ def test_heatmap_cells(dataset: Any) -> None:
 
 def test_questionnaire_and_rankings(dataset: Any) -> None:
     r = run(dataset, outlier_sd=1.5)
-    q = next(x for x in r["questionnaire"] if x["policy"] == "mdp_s" and x["item"] == "anticipation")
+    q = next(
+        x for x in r["questionnaire"] if x["policy"] == "mdp_s" and x["item"] == "anticipation"
+    )
     # 2 4 6 4 -> mean 4, SD sqrt(8/3), SE = SD / 2
     assert q["n"] == 4 and q["mean"] == 4.0
     assert q["se"] == pytest.approx(math.sqrt(8 / 3) / 2)
     ant = r["rankings"]["anticipation"]
     assert ant["orderings"] == [{"order": "CBA", "votes": 2}, {"order": "BCA", "votes": 1}]
-    assert ant["scores"] == {"1st": {"A": 0, "B": 1, "C": 2}, "2nd": {"A": 0, "B": 2, "C": 1},
-                             "3rd": {"A": 3, "B": 0, "C": 0}}
+    assert ant["scores"] == {
+        "1st": {"A": 0, "B": 1, "C": 2},
+        "2nd": {"A": 0, "B": 2, "C": 1},
+        "3rd": {"A": 3, "B": 0, "C": 0},
+    }
     assert r["rankings"]["logic"]["orderings"][0] == {"order": "ABC", "votes": 2}
     chart = str(questionnaire_chart(r["questionnaire"]))
     assert 'data-item="anticipation" data-policy="mdp_s" data-mean="4"' in chart
 
 
 def test_svg_escapes_text() -> None:
-    hm = {"maze": '<script>alert(1)</script>', "policy": "x\" onload=\"y", "cells": {}}
+    hm = {"maze": "<script>alert(1)</script>", "policy": 'x" onload="y', "cells": {}}
     svg = str(render_heatmap(LAYOUT, hm, "error", title="<b>&"))
     assert "<script>" not in svg and 'onload="y' not in svg and "&lt;b&gt;&amp;" in svg

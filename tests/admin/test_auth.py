@@ -51,12 +51,20 @@ def refused(resp) -> bool:  # noqa: ANN001
     return resp.status_code in (401, 403)
 
 
-def test_every_admin_route_refuses_anonymous_and_participant(client: TestClient, admin_app: FastAPI) -> None:
+def test_every_admin_route_refuses_anonymous_and_participant(
+    client: TestClient, admin_app: FastAPI
+) -> None:
     routes = admin_routes(admin_app)
     paths = {p for _, p in routes}
     # The walk must see the routes we know of; a new route is walked automatically.
-    assert {"/admin", "/admin/analysis", "/api/admin/analysis.json", "/api/admin/status.json",
-            "/api/admin/export/predictions.csv", "/api/admin/export/bundle.zip"} <= paths
+    assert {
+        "/admin",
+        "/admin/analysis",
+        "/api/admin/analysis.json",
+        "/api/admin/status.json",
+        "/api/admin/export/predictions.csv",
+        "/api/admin/export/bundle.zip",
+    } <= paths
     assert PUBLIC_ROUTES <= set(routes), "the exempt login routes must exist"
     participant = new_client(admin_app)
     assert participant.get("/", params={"participant": "walker"}).status_code == 200
@@ -68,17 +76,31 @@ def test_every_admin_route_refuses_anonymous_and_participant(client: TestClient,
             continue
         url = concrete(path)
         anon = new_client(admin_app)
-        for who, c, headers in (("anonymous", anon, {}), ("participant", participant, {}),
-                                ("wrong bearer", anon, wrong_bearer)):
-            r = c.request(method, url, headers=headers, follow_redirects=False,
-                          data={"target_kind": "participant_id", "target_id": "walker"}
-                          if method == "POST" else None)
+        for who, c, headers in (
+            ("anonymous", anon, {}),
+            ("participant", participant, {}),
+            ("wrong bearer", anon, wrong_bearer),
+        ):
+            r = c.request(
+                method,
+                url,
+                headers=headers,
+                follow_redirects=False,
+                data={"target_kind": "participant_id", "target_id": "walker"}
+                if method == "POST"
+                else None,
+            )
             assert refused(r), f"{method} {path} answered {r.status_code} to {who}: {r.text[:200]}"
         checked += 1
     assert checked >= 10
     # Nothing was withdrawn or deleted by the walk.
     with admin_app.state.sessionmaker() as db:
-        assert db.scalars(select(AuditRecord).where(AuditRecord.action.in_(["withdraw", "delete"]))).all() == []
+        assert (
+            db.scalars(
+                select(AuditRecord).where(AuditRecord.action.in_(["withdraw", "delete"]))
+            ).all()
+            == []
+        )
 
 
 def test_bearer_token_reaches_every_get_route(client: TestClient, admin_app: FastAPI) -> None:
@@ -119,10 +141,17 @@ def test_generated_password_printed_once(tmp_path, caplog: pytest.LogCaptureFixt
 def test_cookie_flags_and_rotation(client: TestClient, admin_app: FastAPI) -> None:
     page = client.get("/admin/login")
     token = re.search(r'name="login_token" value="([^"]+)"', page.text).group(1)
-    r = client.post("/admin/login", data={"password": ADMIN_PASSWORD, "login_token": token},
-                    follow_redirects=False)
+    r = client.post(
+        "/admin/login",
+        data={"password": ADMIN_PASSWORD, "login_token": token},
+        follow_redirects=False,
+    )
     cookie = r.headers["set-cookie"]
-    assert "pl_admin=" in cookie and "HttpOnly" in cookie and "SameSite=strict" in cookie.replace("Strict", "strict")
+    assert (
+        "pl_admin=" in cookie
+        and "HttpOnly" in cookie
+        and "SameSite=strict" in cookie.replace("Strict", "strict")
+    )
     assert "Secure" not in cookie  # plain http test server
     first = client.cookies.get("pl_admin")
     second_csrf = login(client)  # logging in again rotates the token
@@ -139,8 +168,11 @@ def test_secure_cookie_under_https(admin_app: FastAPI, client: TestClient) -> No
     c = TestClient(admin_app, base_url="https://testserver")
     page = c.get("/admin/login")
     token = re.search(r'name="login_token" value="([^"]+)"', page.text).group(1)
-    r = c.post("/admin/login", data={"password": ADMIN_PASSWORD, "login_token": token},
-               follow_redirects=False)
+    r = c.post(
+        "/admin/login",
+        data={"password": ADMIN_PASSWORD, "login_token": token},
+        follow_redirects=False,
+    )
     assert r.status_code == 303
     assert "Secure" in r.headers["set-cookie"]
 
@@ -161,27 +193,55 @@ def test_csrf_required_on_state_changes(client: TestClient, admin_app: FastAPI) 
     p = new_client(admin_app)
     p.get("/", params={"participant": "victim"})
     form = {"target_kind": "participant_id", "target_id": "victim"}
-    assert client.post("/admin/participants/withdraw", data=form, follow_redirects=False).status_code == 403
-    assert client.post("/admin/participants/withdraw", data={**form, "csrf_token": "x" * 43},
-                       follow_redirects=False).status_code == 403
-    assert client.post("/api/admin/participants/withdraw", json={"participant_id": "victim"}).status_code == 403
+    assert (
+        client.post("/admin/participants/withdraw", data=form, follow_redirects=False).status_code
+        == 403
+    )
+    assert (
+        client.post(
+            "/admin/participants/withdraw",
+            data={**form, "csrf_token": "x" * 43},
+            follow_redirects=False,
+        ).status_code
+        == 403
+    )
+    assert (
+        client.post(
+            "/api/admin/participants/withdraw", json={"participant_id": "victim"}
+        ).status_code
+        == 403
+    )
     assert client.post("/admin/logout", follow_redirects=False).status_code == 403
-    r = client.post("/admin/participants/withdraw", data={**form, "csrf_token": csrf}, follow_redirects=False)
+    r = client.post(
+        "/admin/participants/withdraw", data={**form, "csrf_token": csrf}, follow_redirects=False
+    )
     assert r.status_code == 303, r.text
-    r = client.post("/api/admin/participants/withdraw", json={"participant_id": "victim"},
-                    headers={"X-CSRF-Token": csrf})
+    r = client.post(
+        "/api/admin/participants/withdraw",
+        json={"participant_id": "victim"},
+        headers={"X-CSRF-Token": csrf},
+    )
     assert r.status_code == 200, r.text
     # The token of another session does not work either.
     other = new_client(admin_app)
     other_csrf = login(other)
     assert other_csrf != csrf
-    assert client.post("/api/admin/participants/withdraw", json={"participant_id": "victim"},
-                       headers={"X-CSRF-Token": other_csrf}).status_code == 403
+    assert (
+        client.post(
+            "/api/admin/participants/withdraw",
+            json={"participant_id": "victim"},
+            headers={"X-CSRF-Token": other_csrf},
+        ).status_code
+        == 403
+    )
 
 
 def test_login_form_needs_its_token(client: TestClient) -> None:
-    r = client.post("/admin/login", data={"password": ADMIN_PASSWORD, "login_token": "forged"},
-                    follow_redirects=False)
+    r = client.post(
+        "/admin/login",
+        data={"password": ADMIN_PASSWORD, "login_token": "forged"},
+        follow_redirects=False,
+    )
     assert r.status_code == 403
 
 
@@ -189,8 +249,9 @@ def test_login_throttled_after_five_failures(client: TestClient, admin_app: Fast
     def attempt(pw: str) -> Any:
         page = client.get("/admin/login")
         token = re.search(r'name="login_token" value="([^"]+)"', page.text).group(1)
-        return client.post("/admin/login", data={"password": pw, "login_token": token},
-                           follow_redirects=False)
+        return client.post(
+            "/admin/login", data={"password": pw, "login_token": token}, follow_redirects=False
+        )
 
     assert [attempt("wrong").status_code for _ in range(5)] == [401] * 5
     r = attempt(ADMIN_PASSWORD)

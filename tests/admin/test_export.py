@@ -18,16 +18,38 @@ from server.export import CODEBOOK, csv_cell
 from server.models import FinalQuestionnaire, Prediction, QuestionnaireResponse, StudySession
 from tests.admin.conftest import BEARER, new_client
 
-REQUIRED = ["participant_id", "session_id", "block", "policy", "bias_order", "robot_color", "maze",
-            "maze_position", "step", "cell", "robot_action", "predicted_action", "correct", "rt_ms",
-            "onset_ts", "key_ts", "received_at", "first_step"]
+REQUIRED = [
+    "participant_id",
+    "session_id",
+    "block",
+    "policy",
+    "bias_order",
+    "robot_color",
+    "maze",
+    "maze_position",
+    "step",
+    "cell",
+    "robot_action",
+    "predicted_action",
+    "correct",
+    "rt_ms",
+    "onset_ts",
+    "key_ts",
+    "received_at",
+    "first_step",
+]
 
 
 @pytest.fixture
 def populated(client, admin_app: FastAPI) -> FastAPI:  # noqa: ANN001
     """3 simulated participants through the ASGI app, plus one whose id a spreadsheet would run."""
-    report = simulate.run("http://testserver", 3, observer="random", seed=5,
-                          transport_factory=lambda: httpx.ASGITransport(app=admin_app))
+    report = simulate.run(
+        "http://testserver",
+        3,
+        observer="random",
+        seed=5,
+        transport_factory=lambda: httpx.ASGITransport(app=admin_app),
+    )
     assert report.completed == 3, report.as_dict()
     evil = new_client(admin_app)
     assert evil.get("/", params={"participant": "-2+3@evil"}).status_code == 200
@@ -47,8 +69,12 @@ def read_csv(client, name: str) -> list[dict[str, str]]:  # noqa: ANN001
 
 
 def test_csv_and_json_counts_and_columns(client, populated: FastAPI) -> None:  # noqa: ANN001
-    models = {"predictions": Prediction, "questionnaires": QuestionnaireResponse,
-              "final": FinalQuestionnaire, "sessions": StudySession}
+    models = {
+        "predictions": Prediction,
+        "questionnaires": QuestionnaireResponse,
+        "final": FinalQuestionnaire,
+        "sessions": StudySession,
+    }
     for name, model in models.items():
         rows = read_csv(client, name)
         assert len(rows) == db_count(populated, model) > 0, name
@@ -64,8 +90,10 @@ def test_csv_and_json_counts_and_columns(client, populated: FastAPI) -> None:  #
     assert {p["policy"] for p in preds if p["phase"] == "test"} == {"mdp_s", "mdp_b", "pred_action"}
     assert all(p["bias_order"] for p in preds if p["policy"] == "mdp_b")
     final = read_csv(client, "final")
-    assert all(sorted(f["rank_anticipation"].split(">")) == ["mdp_b", "mdp_s", "pred_action"]
-               for f in final)
+    assert all(
+        sorted(f["rank_anticipation"].split(">")) == ["mdp_b", "mdp_s", "pred_action"]
+        for f in final
+    )
     js = client.get("/api/admin/export/predictions.json", headers=BEARER).json()
     assert isinstance(js[0]["rt_ms"], float) and isinstance(js[0]["correct"], bool)
 
@@ -104,18 +132,24 @@ def test_bundle(client, populated: FastAPI) -> None:  # noqa: ANN001
 
 def test_withdraw_and_delete_by_prolific_id(client, populated: FastAPI) -> None:  # noqa: ANN001
     c = new_client(populated)
-    assert c.get("/", params={"PROLIFIC_PID": "prolific-abc", "STUDY_ID": "s1",
-                              "SESSION_ID": "x1"}).status_code == 200
-    r = client.post("/api/admin/participants/withdraw", json={"prolific_pid": "prolific-abc"},
-                    headers=BEARER)
+    assert (
+        c.get(
+            "/", params={"PROLIFIC_PID": "prolific-abc", "STUDY_ID": "s1", "SESSION_ID": "x1"}
+        ).status_code
+        == 200
+    )
+    r = client.post(
+        "/api/admin/participants/withdraw", json={"prolific_pid": "prolific-abc"}, headers=BEARER
+    )
     assert r.status_code == 200, r.text
     status = client.get("/api/admin/status.json", headers=BEARER).json()
     mine = [s for s in status["sessions"] if s["prolific_pid"] == "prolific-abc"]
     assert mine and mine[0]["status"] == "withdrawn"
     assert c.post("/api/consent", json={}).status_code == 403  # the participant API refuses writes
     before = db_count(populated, StudySession)
-    r = client.post("/api/admin/participants/delete", json={"prolific_pid": "prolific-abc"},
-                    headers=BEARER)
+    r = client.post(
+        "/api/admin/participants/delete", json={"prolific_pid": "prolific-abc"}, headers=BEARER
+    )
     assert r.status_code == 200
     assert db_count(populated, StudySession) == before - 1
     from server.models import AuditRecord

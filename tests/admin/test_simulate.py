@@ -29,15 +29,21 @@ def within_3se(residuals: list[float]) -> tuple[bool, float, float]:
 
 def test_model_observer_matches_err_p(live_app: Callable[..., ThreadServer]) -> None:
     with live_app() as server:
-        report = simulate.run(server.base_url, N, observer="model", seed=11, concurrency=10,
-                              timeout_s=300)
+        report = simulate.run(
+            server.base_url, N, observer="model", seed=11, concurrency=10, timeout_s=300
+        )
         assert report.completed == N, [p.error for p in report.participants if not p.ok][:3]
         assert len({p.session_id for p in report.participants}) == N
         runtime = server.server.config.app.state.runtime
-        preds = httpx.get(f"{server.base_url}/api/admin/export/predictions.json", headers=BEARER,
-                          timeout=60).json()
-        analysis = httpx.get(f"{server.base_url}/api/admin/analysis.json", headers=BEARER,
-                             params={"outlier_sd": 0}, timeout=60).json()
+        preds = httpx.get(
+            f"{server.base_url}/api/admin/export/predictions.json", headers=BEARER, timeout=60
+        ).json()
+        analysis = httpx.get(
+            f"{server.base_url}/api/admin/analysis.json",
+            headers=BEARER,
+            params={"outlier_sd": 0},
+            timeout=60,
+        ).json()
     assert sum(p.predictions for p in report.participants) == len(preds)
     # Residual per (session, policy): observed errors - the model's expectation, trajectory by
     # trajectory (mdp_b with the ordering that trajectory used).
@@ -75,8 +81,9 @@ def test_model_observer_matches_err_p(live_app: Callable[..., ThreadServer]) -> 
 def test_other_observers_run(live_app: Callable[..., ThreadServer]) -> None:
     with live_app() as server:
         for observer in ("biased", "random"):
-            report = simulate.run(server.base_url, 2, observer=observer, seed=3,
-                                  id_prefix=observer, timeout_s=120)
+            report = simulate.run(
+                server.base_url, 2, observer=observer, seed=3, id_prefix=observer, timeout_s=120
+            )
             assert report.completed == 2, [p.error for p in report.participants]
         status = httpx.get(f"{server.base_url}/api/admin/status.json", headers=BEARER).json()
     assert status["totals"]["completed"] == 4
