@@ -173,13 +173,54 @@ def reachable_from(mdp: SparseMDP, support: np.ndarray, start: int) -> np.ndarra
     return seen
 
 
+def free_cycles(mdp: SparseMDP, start: int | None = None) -> np.ndarray:
+    """bool (S,): non-terminal states of an end component whose actions never cost anything.
+
+    The largest set E of non-terminal states in which every state keeps an action whose outcomes
+    all have reward >= 0 and stay in E (found by pruning to a fixed point); restricted to the states
+    reachable from start when given. With gamma = 1 such a set is where assumption (A1) fails: a
+    policy looping in E forever is worth >= 0 and VI's fixed point is no longer unique.
+    """
+    S = mdp.n_states
+    term = mdp.terminal if mdp.terminal.size else np.zeros(S, dtype=bool)
+    live = mdp.prob > 0.0
+    free = ~(live & (mdp.reward < 0.0)).any(axis=2)  # (S, A)
+    inside = ~term
+    while True:
+        stays = ~(live & ~inside[mdp.succ]).any(axis=2)  # (S, A): every outcome stays inside
+        keep = inside & (free & stays).any(axis=1)
+        if (keep == inside).all():
+            break
+        inside = keep
+    if start is not None and inside.any():
+        inside &= reachable_from(mdp, np.ones(mdp.succ.shape[:2], dtype=bool), start)
+    return inside
+
+
 def check_proper(
-    mdp: SparseMDP, support: np.ndarray, *, start: int | None = None, what: str = "policy"
+    mdp: SparseMDP,
+    support: np.ndarray,
+    *,
+    start: int | None = None,
+    what: str = "policy",
+    value: np.ndarray | None = None,
 ) -> None:
     """Raise IllDefinedProblemError unless the support policy reaches a terminal from every state
-    (reachable from start, when given). Only meaningful for SSPs (gamma = 1)."""
+    (reachable from start, when given), or when value (S,), VI's answer, sits below 0 on a free
+    cycle (VI stopped on a non-maximal fixed point: the optimum loops). SSPs only (gamma = 1)."""
     if mdp.gamma < 1.0:
         return
+    if value is not None:
+        loops = free_cycles(mdp, start)
+        if (loops & (value < -2.0 * DEFAULT_EPSILON)).any():
+            n = int(loops.sum())
+            raise IllDefinedProblemError(
+                f"ill-defined SSP: the {what} problem has {n} state(s) (first: state"
+                f" {int(np.flatnonzero(loops)[0])}) where looping forever costs nothing, which beats"
+                " every way to a terminal state: its optimal policy is improper (assumption A1"
+                " fails, as in the paper's state-predictability counterexample). Use gamma < 1 or"
+                " mix the reward with the task reward (mix_lambda)."
+            )
     good = reaches_terminal(mdp, support)
     scope = reachable_from(mdp, support, start) if start is not None else np.ones_like(good)
     bad = np.flatnonzero(scope & ~good)
@@ -279,6 +320,6 @@ def compute_policy(
         pomdp = mdp.with_reward(reward)
         pred_value = solve_values(pomdp, epsilon=epsilon)
         agent_psi = epsilon_optimal_sets(pred_value, term, epsilon)
-        check_proper(pomdp, agent_psi, start=start, what=f"{kind} policy")
+        check_proper(pomdp, agent_psi, start=start, what=f"{kind} policy", value=pred_value.V)
         agent = uniform_over(agent_psi)
     return PolicyArrays(task, task_psi, observer, agent_psi, agent, pred_value)
