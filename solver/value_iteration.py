@@ -8,6 +8,7 @@ stops only once a plain synchronous backup of the returned V moves no value by e
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -145,7 +146,12 @@ def value_iteration(
     if method == "jacobi":
         V, sweeps, residual = _jacobi_optimal(arr, V, eta, max_sweeps)
     else:
-        V, sweeps, residual = _gauss_seidel_optimal(arr, V, eta, max_sweeps, first_pass=V0 is None)
+        known = _remembered_order(mdp)
+        V, sweeps, residual = _gauss_seidel_optimal(
+            arr, V, eta, max_sweeps, first_pass=V0 is None, order=known
+        )
+        if known is None:
+            _remember_order(mdp, np.argsort(-V, kind="stable").astype(np.int32))
     Q = kernels.q_table_rbar(*arr.kernel_args(), arr.gamma, V)
     return ValueResult(V, Q, sweeps, residual)
 
@@ -163,20 +169,75 @@ def _jacobi_optimal(arr: _Arrays, V: np.ndarray, eta: float, max_sweeps: int) ->
     raise _not_converged("value iteration", max_sweeps, residual, eta, arr.gamma)
 
 
+# Sweep orders remembered per dynamics (the succ and prob array objects), from the first solve on them:
+# the pOAMDP and every policy evaluation reuse the task MDP's arrays (SparseMDP.with_reward), and the
+# task's value order suits them far better than their own (their zero-cost moves leave ties): on a
+# 30%-wall 1000 x 1000 maze the pOAMDP needs ~13 sweeps instead of ~200. Any order gives the same
+# fixed point, so this changes speed only; identity is checked through weak references.
+_ORDER_MEMO: dict[tuple[int, int], tuple[weakref.ref, weakref.ref, np.ndarray]] = {}
+_ORDER_MEMO_SIZE = 8
+
+
+def _remembered_order(mdp: SparseMDP) -> np.ndarray | None:
+    entry = _ORDER_MEMO.get((id(mdp.succ), id(mdp.prob)))
+    if entry is None:
+        return None
+    succ_ref, prob_ref, order = entry
+    if succ_ref() is not mdp.succ or prob_ref() is not mdp.prob or order.size != mdp.n_states:
+        return None
+    return order
+
+
+def _remember_order(mdp: SparseMDP, order: np.ndarray) -> None:
+    try:
+        refs = weakref.ref(mdp.succ), weakref.ref(mdp.prob)
+    except TypeError:  # not weak-referenceable (not an ndarray): nothing to key on safely
+        return
+    key = (id(mdp.succ), id(mdp.prob))
+    _ORDER_MEMO.pop(key, None)
+    while len(_ORDER_MEMO) >= _ORDER_MEMO_SIZE:
+        _ORDER_MEMO.pop(next(iter(_ORDER_MEMO)))
+    _ORDER_MEMO[key] = (refs[0], refs[1], order)
+
+
+# Sweeps after which Gauss-Seidel re-sorts states by decreasing current value (first solve only). Each backup reads its
+# successors, and successors of a state on a good path are worth more than it (every move costs), so
+# high values first is close to a topological order of the optimal (or evaluated) policy; BFS hop
+# distance is not, once slips make longer paths faster. 30%-wall mazes at 1000 x 1000: 198 -> ~21 sweeps.
+_REORDER_AFTER = (1, 10)
+
+
+def _by_value(arr: _Arrays, order: np.ndarray, V: np.ndarray) -> tuple[_Arrays, np.ndarray, np.ndarray]:
+    """Relabel arr (already in `order`) by decreasing V; returns arrays, composed order, local permutation."""
+    local = np.argsort(-V, kind="stable").astype(np.int32)
+    return arr.relabelled(local), order[local], local
+
+
 def _gauss_seidel_optimal(
-    arr: _Arrays, V: np.ndarray, eta: float, max_sweeps: int, *, first_pass: bool
+    arr: _Arrays,
+    V: np.ndarray,
+    eta: float,
+    max_sweeps: int,
+    *,
+    first_pass: bool,
+    order: np.ndarray | None,
 ) -> tuple[np.ndarray, int, float]:
     S, A = arr.rcode.shape
-    order = kernels.reverse_bfs_order(
-        arr.succ, arr.pcode, arr.ptab, np.ones((S, A), dtype=bool), arr.terminal
-    )
+    reorder_after = _REORDER_AFTER if order is None else ()
+    if order is None:
+        order = kernels.reverse_bfs_order(
+            arr.succ, arr.pcode, arr.ptab, np.ones((S, A), dtype=bool), arr.terminal
+        )
     rel = arr.relabelled(order)
-    args = rel.kernel_args()
     Vr = V[order]
     W = np.empty_like(Vr)
     residual = np.inf
     sweep = 0
     while sweep < max_sweeps:
+        if sweep in reorder_after:
+            rel, order, local = _by_value(rel, order, Vr)
+            Vr = Vr[local]
+        args = rel.kernel_args()
         if sweep == 0 and first_pass:
             change = kernels.gauss_seidel_first_pass(*args, arr.gamma, Vr)
         else:
@@ -222,12 +283,16 @@ def policy_evaluation(
             if not np.isfinite(residual):
                 raise _not_converged("policy evaluation", sweep, residual, eta, arr.gamma)
         raise _not_converged("policy evaluation", max_sweeps, residual, eta, arr.gamma)
-    # Order by distance to a terminal along the policy's own moves: for a deterministic proper policy
-    # that is a topological order, and one sweep is exact.
-    order = kernels.reverse_bfs_order(arr.succ, arr.pcode, arr.ptab, pi > 0.0, arr.terminal)
-    args = arr.relabelled(order).kernel_args()
+    # Without a remembered order: distance to a terminal along the policy's own moves, a topological
+    # order for a deterministic proper policy (one sweep is then exact). Re-sorting by value, which helps
+    # the optimality sweeps, slows these down (zero-cost moves tie), so it is not done here.
+    order = _remembered_order(mdp)
+    if order is None:
+        order = kernels.reverse_bfs_order(arr.succ, arr.pcode, arr.ptab, pi > 0.0, arr.terminal)
+    rel = arr.relabelled(order)
     pi_r = np.ascontiguousarray(pi[order])
     W = np.empty_like(V)
+    args = rel.kernel_args()
     for sweep in range(1, max_sweeps + 1):
         change = kernels.gauss_seidel_policy_sweep(*args, arr.gamma, pi_r, V)
         if not np.isfinite(change):

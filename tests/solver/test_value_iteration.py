@@ -243,3 +243,20 @@ def test_matches_pymdptoolbox_examples(example: str, gamma: float, method: str) 
     assert tuple(res.Q.argmax(axis=1)) == tuple(vi.policy) == tuple(pi.policy)
     np.testing.assert_allclose(res.V, np.array(pi.V), atol=1e-8, rtol=0)
     np.testing.assert_allclose(res.V, V, atol=1e-9, rtol=0)
+
+
+def test_remembered_sweep_order_changes_speed_not_answers() -> None:
+    mdp = random_mdp(12, S=80, gamma=1.0)
+    value_iteration(mdp, eta=ETA)  # remembers its value order for these dynamics
+    other = mdp.with_reward(-np.abs(mdp.reward))
+    fresh = SparseMDP(mdp.succ.copy(), mdp.prob.copy(), other.reward, mdp.terminal, 1.0)
+    for method in METHODS:
+        np.testing.assert_allclose(
+            value_iteration(other, eta=ETA, method=method).V,
+            _numpy_value_iteration(fresh, eta=ETA).V,
+            atol=TOL,
+        )
+    policy = np.full((mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions)
+    np.testing.assert_allclose(
+        policy_evaluation(other, policy, eta=ETA), linear_solve(fresh, policy), atol=TOL
+    )
