@@ -105,7 +105,9 @@ def attacks(victim: Person, attacker: Person) -> list[tuple[str, str, Any, dict[
     for trial in victim.state["trials"]:
         for step in range(min(2, len(trial["actions"]))):
             out.append(("POST", "/api/predictions", prediction_body(trial, step), sid))
-    colors = victim.state["protocol"].get("robot_colors") or list(victim.state["protocol"]["colors"])
+    colors = victim.state["protocol"].get("robot_colors") or list(
+        victim.state["protocol"]["colors"]
+    )
     out.append(("POST", "/api/questionnaire",
                 {"client_id": str(uuid.uuid4()), "block": 1, "anticipation": 1, "logic": 1,
                  "surprise": 1}, sid))  # fmt: skip
