@@ -29,28 +29,61 @@ from solver.value_iteration import policy_evaluation
 
 EVAL_ETA = 1e-12
 VISIT_TOL = 1e-13
+FAST_SWEEPS = 64
+DENSE_LIMIT = 3000
 DEFAULT_ORDERS: tuple[str, ...] = ("urdl", "rudl", "drul", "lurd")  # as study_configs/paper.toml
 TABLE_POLICIES: tuple[str, ...] = ("mdp_s", "mdp_b", "pred_action")
+
+
+def _reachable_system(
+    mdp: SparseMDP, policy: np.ndarray, start: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """States reachable from start (sorted), I - gamma P_pi on them (terminal rows zeroed) and the
+    start's local index: the exact linear system of a policy, for small reachable sets."""
+    states = np.flatnonzero(reachable_from(mdp, policy > 0.0, start))
+    n = states.size
+    local = np.full(mdp.n_states, -1, dtype=np.int64)
+    local[states] = np.arange(n)
+    w = policy[states][:, :, None] * mdp.prob[states]
+    keep = w > 0.0
+    rows = np.broadcast_to(np.arange(n)[:, None, None], w.shape)[keep]
+    P = np.zeros((n, n))
+    np.add.at(P, (rows, local[mdp.succ[states]][keep]), w[keep])
+    if mdp.terminal.size:
+        P[mdp.terminal[states]] = 0.0
+    return states, np.eye(n) - mdp.gamma * P, local[start]
 
 
 def start_value(mdp: SparseMDP, policy: np.ndarray, start: int, reward: np.ndarray) -> float:
     """V^pi(start) under reward (S, A, K), discounting with mdp.gamma (policy proper if gamma = 1).
 
-    The policy's support is acyclic on the paper's mazes, so Gauss-Seidel sweeps are exact after a
-    sweep or two; EVAL_ETA makes the rest negligible against the tests' 1e-6.
+    On the paper's mazes the policies' supports are acyclic, so Gauss-Seidel sweeps are exact after
+    one or two. Cyclic ones (random walks, firefighter loops) converge slowly: after FAST_SWEEPS the
+    reachable states' linear system is solved directly when it has at most DENSE_LIMIT states.
     """
-    return float(
-        policy_evaluation(mdp.with_reward(np.ascontiguousarray(reward)), policy, eta=EVAL_ETA)[
-            start
-        ]
-    )
+    pomdp = mdp.with_reward(np.ascontiguousarray(reward))
+    try:
+        return float(policy_evaluation(pomdp, policy, eta=EVAL_ETA, max_sweeps=FAST_SWEEPS)[start])
+    except NotConvergedError:
+        pass
+    states, M, i0 = _reachable_system(mdp, policy, start)
+    if states.size > DENSE_LIMIT:
+        return float(policy_evaluation(pomdp, policy, eta=EVAL_ETA)[start])
+    r = np.einsum("sa,sak,sak->s", policy[states], mdp.prob[states], reward[states])
+    if mdp.terminal.size:
+        r[mdp.terminal[states]] = 0.0
+    return float(np.linalg.solve(M, r)[i0])
 
 
 def expected_visits(
     mdp: SparseMDP, policy: np.ndarray, start: int, max_sweeps: int = 1_000_000
 ) -> np.ndarray:
     """Expected visits (S,) of each state from start (discounted by mdp.gamma; a terminal counts 1
-    per arrival): the occupancy v = e0 + gamma P^T v, propagated forward until the mass left < 1e-13."""
+    per arrival): the occupancy v = e0 + gamma P^T v.
+
+    Propagated forward (exact once the mass left is below VISIT_TOL: a path's length for acyclic
+    supports); a slowly mixing policy switches to the direct solve of the reachable states.
+    """
     S = mdp.n_states
     w = (policy[:, :, None] * mdp.prob).ravel()
     src = np.broadcast_to(np.arange(S)[:, None, None], mdp.succ.shape).ravel()
@@ -60,11 +93,20 @@ def expected_visits(
     mass = np.zeros(S)
     mass[start] = 1.0
     visits = mass.copy()
-    for _ in range(max_sweeps):
+    switch = 4 * S + FAST_SWEEPS
+    for sweep in range(max_sweeps):
         mass = mdp.gamma * np.bincount(dst, weights=w * mass[src], minlength=S)
         visits += mass
         if mass.sum() < VISIT_TOL:
             return visits
+        if sweep == switch:
+            states, M, i0 = _reachable_system(mdp, policy, start)
+            if states.size <= DENSE_LIMIT:
+                e0 = np.zeros(states.size)
+                e0[i0] = 1.0
+                out = np.zeros(S)
+                out[states] = np.linalg.solve(M.T, e0)
+                return out
     raise NotConvergedError(f"visit counts did not converge in {max_sweeps} sweeps")
 
 
