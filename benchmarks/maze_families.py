@@ -1,10 +1,10 @@
-"""Benchmark maze families built straight into SparseMDP: random rooms and perfect (backtracker) mazes.
+"""Benchmark maze families built straight into SparseMDP: random rooms, perfect (backtracker) mazes.
 
-The maze SSP (gamma = 1): -0.04 per move, -1 for bumping a wall (the agent stays), +1 on reaching the
-goal (terminal, 0 after). In a slippery cell a move goes 2 cells with probability p_slip when the cell
-beyond is open and the first cell is not the goal, else 1 cell. Grids are bool arrays, row 0 on top,
-actions in solver.sparse.ACTIONS order (up, right, down, left). Built here, not through solver.models,
-so the benchmark does not depend on the layout parser.
+The maze SSP (gamma = 1): -0.04 per move, -1 for bumping a wall (the agent stays), +1 on reaching
+the goal (terminal, 0 after). In a slippery cell a move goes 2 cells with probability p_slip when
+the cell beyond is open and the first is not the goal, else 1 cell. Grids are bool arrays, row 0
+on top, actions in solver.sparse.ACTIONS order (up, right, down, left). Built here rather than
+through solver.models so that the benchmark does not depend on the layout parser.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ class Maze:
 def random_rooms(
     side: int, rng: np.random.Generator, *, wall_frac: float = 0.3, slip_frac: float = 0.2
 ) -> Maze:
-    """Independent walls (wall_frac), cut to the goal's 4-connected component; slip_frac of cells slippery."""
+    """Independent walls (wall_frac), cut to the largest 4-connected component; some slippery."""
     open_ = rng.random((side, side)) >= wall_frac
     open_[0, :] = open_[-1, :] = open_[:, 0] = open_[:, -1] = False
     labels, _ = ndimage.label(open_)
@@ -51,7 +51,7 @@ def random_rooms(
 
 
 def perfect_maze(side: int, rng: np.random.Generator) -> Maze:
-    """Recursive-backtracker spanning tree on the odd cells (deterministic moves, goal at the top left)."""
+    """Recursive-backtracker spanning tree on the odd cells; deterministic, goal at the top left."""
     n = (side - 1) // 2
     open_ = np.zeros((side, side), dtype=bool)
     visited = np.zeros((n, n), dtype=bool)
@@ -80,7 +80,7 @@ def perfect_maze(side: int, rng: np.random.Generator) -> Maze:
 
 
 def maze_mdp(maze: Maze, *, p_slip: float = 0.5) -> SparseMDP:
-    """The maze SSP as a SparseMDP over open cells (row-major order); K = 2 if any cell is slippery."""
+    """The maze SSP as a SparseMDP over the open cells, row-major; K = 2 if any is slippery."""
     side = maze.open.shape[1]
     cells = np.flatnonzero(maze.open)
     S = cells.size

@@ -1,12 +1,12 @@
 """Value-iteration benchmark: this solver side by side with pymdptoolbox on two maze families.
 
-    .venv/bin/python benchmarks/solver_bench.py            # sides 32, 100, 316, 1000 (several minutes)
-    .venv/bin/python benchmarks/solver_bench.py --quick    # sides 32, 100, 316, fewer repeats (< 1 min)
+    .venv/bin/python benchmarks/solver_bench.py          # sides 32..1000 (several minutes)
+    .venv/bin/python benchmarks/solver_bench.py --quick  # sides 32..316, fewer repeats (< 1 min)
 
-Prints, per family and side: states, sweeps, ms per sweep, total seconds, the peer's figures, the ratio
-per sweep, and the share of this machine's single-core read bandwidth measured in the same run; then the
-whole predictability pipeline (observer VI, psi, pred_action pOAMDP, three policy evaluations) per
-family. Figures are medians of several runs: the machine is a shared 2-core box.
+Prints, per family and side: states, sweeps, ms per sweep, total seconds, the peer's figures, the
+ratio per sweep, and the share of this machine's single-core read bandwidth measured in the same
+run; then the whole predictability pipeline (observer VI, psi, pred_action pOAMDP, three policy
+evaluations) per family. Figures are medians of several runs: the machine is a shared 2-core box.
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ def read_bandwidth(gib: float, repeats: int) -> float:
 
 
 def to_toolbox(mdp: SparseMDP) -> tuple[list[sp.csr_matrix], np.ndarray]:
-    """pymdptoolbox's form: A sparse S x S matrices and R (S, A); terminals become 0-reward self-loops."""
+    """pymdptoolbox's form: A sparse S x S matrices, R (S, A); terminals as 0-reward self-loops."""
     S, A, K = mdp.succ.shape
     rows = np.repeat(np.arange(S), K)
     term = mdp.terminal
@@ -96,7 +96,7 @@ def build_peer(P: list, R: np.ndarray, *, checked: bool) -> mdptoolbox.mdp.Value
 
 
 def peer_loop(vi, V: np.ndarray, max_sweeps: int, budget_s: float) -> tuple[np.ndarray, int, bool]:
-    """The toolbox's run() loop with our stopping rule (max |V_k+1 - V_k| < eta instead of its span)."""
+    """The toolbox's run() loop with our stopping rule: max |V_k+1 - V_k| < eta, not its span."""
     t0 = time.perf_counter()
     for sweep in range(1, max_sweeps + 1):
         Vprev = V.copy()
@@ -139,7 +139,7 @@ def uniform(psi: np.ndarray) -> np.ndarray:
 
 
 def pipeline(mdp: SparseMDP) -> dict[str, float]:
-    """Observer MDP, psi, action-predictability pOAMDP, and err_p of mdp_s, mdp_b(urdl), pred_action."""
+    """Observer MDP, psi, action-predictability pOAMDP, err_p of mdp_s, mdp_b(urdl), pred_action."""
     times: dict[str, float] = {}
     t = time.perf_counter()
     obs = value_iteration(mdp, eta=ETA)
@@ -147,7 +147,8 @@ def pipeline(mdp: SparseMDP) -> dict[str, float]:
     t = time.perf_counter()
     psi = psi_sets(obs.Q, obs.V)
     mdp_s = uniform(psi)
-    # R_pred(s, a, s') = pred(a | s) - 1, with the observer predicting uniformly over psi; 0 in terminals
+    # R_pred(s, a, s') = pred(a | s) - 1, with the observer predicting uniformly over psi; 0 in
+    # terminals
     r_pred = np.repeat((mdp_s - 1.0)[:, :, None], mdp.succ.shape[2], axis=2)
     r_pred[mdp.terminal] = 0.0
     pomdp = mdp.with_reward(r_pred, gamma=1.0)
@@ -155,7 +156,9 @@ def pipeline(mdp: SparseMDP) -> dict[str, float]:
     t = time.perf_counter()
     pred = value_iteration(pomdp, eta=ETA)
     times["pOAMDP"] = time.perf_counter() - t
-    mdp_b = np.eye(mdp.n_actions)[np.argmax(psi, axis=1)]  # first psi action in the order u, r, d, l
+    mdp_b = np.eye(mdp.n_actions)[
+        np.argmax(psi, axis=1)
+    ]  # first psi action in the order u, r, d, l
     policies = {"mdp_s": mdp_s, "mdp_b": mdp_b, "pred_action": uniform(psi_sets(pred.Q, pred.V))}
     t = time.perf_counter()
     for name, policy in policies.items():
@@ -169,7 +172,7 @@ def pipeline(mdp: SparseMDP) -> dict[str, float]:
 
 
 def jit_warmup() -> tuple[float, str]:
-    """Seconds of the first calls (numba compile, or load from its on-disk cache), kept out of timings."""
+    """Seconds of the first calls (numba compile, or its on-disk cache), kept out of the timings."""
     t = time.perf_counter()
     mdp = family_mdp("rooms", 12)
     res = value_iteration(mdp, eta=ETA)
@@ -177,7 +180,9 @@ def jit_warmup() -> tuple[float, str]:
     policy_evaluation(mdp, uniform(psi_sets(res.Q, res.V)), eta=ETA)
     policy_evaluation(mdp, uniform(psi_sets(res.Q, res.V)), eta=ETA, method="jacobi")
     seconds = time.perf_counter() - t
-    hits = sum(sum(k.stats.cache_hits.values()) for k in (kernels.jacobi_sweep, kernels.gauss_seidel_sweep))
+    hits = sum(
+        sum(k.stats.cache_hits.values()) for k in (kernels.jacobi_sweep, kernels.gauss_seidel_sweep)
+    )
     return seconds, "loaded from numba's cache" if hits else "compiled"
 
 
@@ -217,7 +222,7 @@ def main(argv: list[str] | None = None) -> None:
             P, R = to_toolbox(mdp)
             shipped_s = None
             if S <= (1_000 if args.quick else SHIPPED_MAX_STATES):
-                shipped_s, _ = median_time(lambda: build_peer(P, R, checked=True), 1)
+                shipped_s, _ = median_time(lambda P=P, R=R: build_peer(P, R, checked=True), 1)
             vi = build_peer(P, R, checked=False)
             # Interleave ours and the peer's so machine noise hits both alike.
             ours_t, nbytes, peer_t = [], 0, []
@@ -228,23 +233,28 @@ def main(argv: list[str] | None = None) -> None:
             ours, peer = statistics.median(ours_t), statistics.median(peer_t)
             peer_bytes = sum(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in P)
             peer_bytes += R.nbytes + 8 * S * (len(P) + 3)
-            auto_s, res = median_time(lambda: value_iteration(mdp, eta=ETA), repeats)
+            auto_s, res = median_time(lambda mdp=mdp: value_iteration(mdp, eta=ETA), repeats)
             cap = max(10, int(jacobi_budget / max(ours, 1e-9)))
             try:
                 jac_s, jac = median_time(
-                    lambda: value_iteration(mdp, eta=ETA, method="jacobi", max_sweeps=cap), 1
+                    lambda mdp=mdp, cap=cap: value_iteration(
+                        mdp, eta=ETA, method="jacobi", max_sweeps=cap
+                    ),
+                    1,
                 )
                 jac_sweeps = str(jac.sweeps)
                 diff_j = float(np.max(np.abs(jac.V - res.V)))
             except NotConvergedError:
                 jac_s, jac_sweeps, diff_j = None, f"> {cap}", 0.0
-            V_peer, peer_sweeps, converged = peer_loop(vi, np.zeros(S), 10**7, peer_budget)
+            peer_run, (V_peer, peer_sweeps, converged) = median_time(
+                lambda vi=vi, S=S: peer_loop(vi, np.zeros(S), 10**7, peer_budget), 1
+            )
             if converged:
-                peer_sweeps_s = str(peer_sweeps)
-                peer_total, _ = median_time(lambda: peer_loop(vi, np.zeros(S), 10**7, np.inf), 1)
+                peer_total, peer_sweeps_s = peer_run, str(peer_sweeps)
                 how_checked = "equal"
             else:
-                # Too slow to finish here: start it from our answer, it must stop at once, unchanged.
+                # Too slow to finish here: start it from our answer, it must stop at once,
+                # unchanged.
                 peer_total, peer_sweeps_s = None, f"> {peer_sweeps}"
                 V_peer, k, ok = peer_loop(vi, res.V.copy(), 50, np.inf)
                 how_checked = f"peer fixed point ({k} sweeps)" if ok else "PEER DID NOT ACCEPT"
@@ -263,7 +273,9 @@ def main(argv: list[str] | None = None) -> None:
             )
             if side == max(sides):
                 pipelines.append((family, side, S, mdp))
-    print("\n## pipeline (observer VI, psi, pred_action pOAMDP, evaluate mdp_s, mdp_b, pred_action)\n")
+    print(
+        "\n## pipeline (observer VI, psi, pred_action pOAMDP, evaluate mdp_s, mdp_b, pred_action)\n"
+    )
     for family, side, S, mdp in pipelines:
         runs = [pipeline(mdp) for _ in range(max(1, repeats - 2))]
         med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
@@ -272,7 +284,8 @@ def main(argv: list[str] | None = None) -> None:
         )
         print(
             f"{family} {side}x{side} ({S} states): total {med['total']:.2f} s  [{parts}; sweeps "
-            f"observer {med['sweeps observer']:.0f}, pOAMDP {med['sweeps pOAMDP']:.0f}; worst err_p "
+            f"observer {med['sweeps observer']:.0f}, pOAMDP {med['sweeps pOAMDP']:.0f}; "
+            f"err_p max over states: "
             f"mdp_s {med['err_p mdp_s']:.3f}, mdp_b {med['err_p mdp_b']:.3f}, "
             f"pred_action {med['err_p pred_action']:.3f}; median of {len(runs)}]",
             flush=True,

@@ -1,21 +1,31 @@
-"""Fused numba kernels for Bellman sweeps over successor index arrays (one pass over succ, prob, rbar).
+"""Fused numba kernels for Bellman sweeps: one pass over the successor index arrays per sweep.
 
-Why numba: a fused single pass over the (S, A, K) index arrays is what reaches memory bandwidth; numpy
-needs several temporaries per sweep (about 2x the peer at best) and numba is a pure-wheel dependency.
+Why numba: a fused single pass over the (S, A, K) arrays is what reaches memory bandwidth; numpy
+needs several temporaries per sweep (about 2x the peer at best); numba is a pure-wheel dependency.
 
 Shapes, for the sweep kernels: succ int32 (S, A, K) successor indices; probabilities as codes
-pcode (S, A, K) into a float64 table ptab, expected rewards rbar = sum_k prob * reward as codes
-rcode (S, A) into rtab (see `encode`: lossless, uint8 when at most 256 distinct values, as in every
-maze); terminal bool (S,); V float64 (S,). Codes cut the bytes a sweep reads from 40 to 17 per
-(state, action) in a 2-outcome maze, and a sweep is bound by those bytes.
-Gauss-Seidel kernels sweep states in index order: callers relabel states first (see `relabel`), so the
-sweep reads every array sequentially instead of jumping around memory.
+pcode (S, A, K) into a float64 table ptab; expected rewards rbar = sum_k prob * reward as codes
+rcode (S, A) into rtab (see `encode`: lossless, uint8 when at most 256 distinct values, as in
+every maze); terminal bool (S,); V float64 (S,). A sweep is bound by the bytes it reads, and
+the codes cut them from 40 to 11 per (state, action) in a 2-outcome maze (plus V).
+Gauss-Seidel kernels sweep states in index order: callers relabel the states (see `relabel`) rather
+than pass an order, so every array is read sequentially.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
+
+import numba
 import numpy as np
-from numba import njit
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def njit(**options: Any) -> Callable[[_F], _F]:
+    """numba.njit, typed as returning the function it compiles (mypy sees a Dispatcher)."""
+    return cast(Callable[[_F], _F], numba.njit(**options))
 
 
 @njit(cache=True, nogil=True)
@@ -49,8 +59,9 @@ def q_table(succ, prob, reward, terminal, gamma, V):  # pragma: no cover - compi
 
 
 @njit(inline="always")
-def _jacobi_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, A, K):  # pragma: no cover - compiled
-
+def _jacobi_sweep_body(
+    succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, A, K
+):  # pragma: no cover - compiled
     S = succ.shape[0]
     residual = 0.0
     for s in range(S):
@@ -65,13 +76,16 @@ def _jacobi_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out
                 best = max(best, rtab[rcode[s, a]] + gamma * acc)
             V_out[s] = best
         d = abs(V_out[s] - V[s])
-        if d > residual or d != d:  # NaN propagates, so divergence is never mistaken for convergence
+        # d != d: a NaN propagates, so divergence is never mistaken for convergence
+        if d > residual or d != d:
             residual = d
     return residual
 
 
 @njit(cache=True, nogil=True)
-def jacobi_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out):  # pragma: no cover - compiled
+def jacobi_sweep(
+    succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out
+):  # pragma: no cover - compiled
     """One synchronous optimality sweep V_out <- max_a Q(V); returns max |V_out - V|."""
     A, K = succ.shape[1], succ.shape[2]
     # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
@@ -83,8 +97,9 @@ def jacobi_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out):  # 
 
 
 @njit(inline="always")
-def _jacobi_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, A, K):  # pragma: no cover - compiled
-
+def _jacobi_policy_sweep_body(
+    succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, A, K
+):  # pragma: no cover - compiled
     S = succ.shape[0]
     residual = 0.0
     for s in range(S):
@@ -107,20 +122,29 @@ def _jacobi_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, p
 
 
 @njit(cache=True, nogil=True)
-def jacobi_policy_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out):  # pragma: no cover - compiled
+def jacobi_policy_sweep(
+    succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out
+):  # pragma: no cover - compiled
     """One synchronous evaluation sweep V_out <- sum_a policy * Q(V); returns max |V_out - V|."""
     A, K = succ.shape[1], succ.shape[2]
     # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
     if A == 4 and K == 2:
-        return _jacobi_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, 4, 2)
+        return _jacobi_policy_sweep_body(
+            succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, 4, 2
+        )
     if A == 4 and K == 1:
-        return _jacobi_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, 4, 1)
-    return _jacobi_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, A, K)
+        return _jacobi_policy_sweep_body(
+            succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, 4, 1
+        )
+    return _jacobi_policy_sweep_body(
+        succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, A, K
+    )
 
 
 @njit(inline="always")
-def _gauss_seidel_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, A, K):  # pragma: no cover - compiled
-
+def _gauss_seidel_sweep_body(
+    succ, pcode, ptab, rcode, rtab, terminal, gamma, V, A, K
+):  # pragma: no cover - compiled
     S = succ.shape[0]
     residual = 0.0
     for s in range(S):
@@ -141,7 +165,9 @@ def _gauss_seidel_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V,
 
 
 @njit(cache=True, nogil=True)
-def gauss_seidel_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, V):  # pragma: no cover - compiled
+def gauss_seidel_sweep(
+    succ, pcode, ptab, rcode, rtab, terminal, gamma, V
+):  # pragma: no cover - compiled
     """One in-place optimality sweep in index order; returns the largest change made."""
     A, K = succ.shape[1], succ.shape[2]
     # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
@@ -153,8 +179,9 @@ def gauss_seidel_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, V):  # p
 
 
 @njit(inline="always")
-def _gauss_seidel_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, A, K):  # pragma: no cover - compiled
-
+def _gauss_seidel_policy_sweep_body(
+    succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, A, K
+):  # pragma: no cover - compiled
     S = succ.shape[0]
     residual = 0.0
     for s in range(S):
@@ -175,28 +202,38 @@ def _gauss_seidel_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, ga
 
 
 @njit(cache=True, nogil=True)
-def gauss_seidel_policy_sweep(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V):  # pragma: no cover - compiled
+def gauss_seidel_policy_sweep(
+    succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V
+):  # pragma: no cover - compiled
     """One in-place evaluation sweep in index order; returns the largest change made."""
     A, K = succ.shape[1], succ.shape[2]
     # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
     if A == 4 and K == 2:
-        return _gauss_seidel_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, 4, 2)
+        return _gauss_seidel_policy_sweep_body(
+            succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, 4, 2
+        )
     if A == 4 and K == 1:
-        return _gauss_seidel_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, 4, 1)
-    return _gauss_seidel_policy_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, A, K)
+        return _gauss_seidel_policy_sweep_body(
+            succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, 4, 1
+        )
+    return _gauss_seidel_policy_sweep_body(
+        succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, A, K
+    )
 
 
 @njit(cache=True, nogil=True)
-def gauss_seidel_first_pass(succ, pcode, ptab, rcode, rtab, terminal, gamma, V):  # pragma: no cover - compiled
-    """First in-place optimality sweep that never reads a not-yet-swept value; returns the largest change.
+def gauss_seidel_first_pass(
+    succ, pcode, ptab, rcode, rtab, terminal, gamma, V
+):  # pragma: no cover - compiled
+    """First in-place optimality sweep, never reading a not-yet-swept value; returns the max change.
 
-    States are relabelled terminals first, then by distance to them, so lower indices are already swept.
-    An action is scored as if its outcomes at indices >= s were worth V(s) itself:
-    Q~ = (rbar + gamma * sum_{t < s} p V[t]) / (1 - gamma * p_rest), exact when p_rest = 0. Reading the
-    initial 0 instead is optimistic in a maze (values are negative far from the goal) and that optimism,
-    passed down the order, then takes ~path-length sweeps to drain. A state with no action reaching a
-    lower index gets an ordinary backup. Later sweeps are ordinary, so the fixed point and the final
-    residual test are those of plain value iteration; only the starting point changes.
+    States come terminals first, then by distance to them, so lower indices are already swept. An
+    action is scored as if its outcomes at indices >= s were worth V(s) itself:
+    Q~ = (rbar + gamma * sum_{t < s} p V[t]) / (1 - gamma * p_rest), exact when p_rest = 0. Reading
+    the initial 0 instead is optimistic in a maze (values are negative far from the goal), and that
+    optimism, passed down the order, takes ~path-length sweeps to drain. A state with no action
+    reaching a lower index gets an ordinary backup. Later sweeps are ordinary, so the fixed point
+    and the final residual test are those of plain value iteration; only the starting point changes.
     """
     S, A, K = succ.shape
     residual = 0.0
@@ -232,7 +269,7 @@ def gauss_seidel_first_pass(succ, pcode, ptab, rcode, rtab, terminal, gamma, V):
 
 @njit(cache=True, nogil=True)
 def reverse_bfs_order(succ, pcode, ptab, active, terminal):  # pragma: no cover - compiled
-    """States by increasing BFS distance to a terminal on the reverse graph (int32 (S,), new -> old).
+    """States by increasing BFS distance to a terminal on the reverse graph: int32 (S,), new -> old.
 
     Edges are (s -> succ[s, a, k]) with prob > 0 and active[s, a]; states that reach no terminal
     follow in index order. With no terminals this is the identity.
@@ -290,7 +327,7 @@ def reverse_bfs_order(succ, pcode, ptab, active, terminal):  # pragma: no cover 
 
 @njit(cache=True, nogil=True)
 def relabel(succ, pcode, rcode, terminal, order):  # pragma: no cover - compiled
-    """The same MDP with state order[i] renamed i: (succ, pcode, ptab, rcode, rtab, terminal) in one pass."""
+    """The same MDP with state order[i] renamed i: (succ, pcode, rcode, terminal), in one pass."""
     S, A, K = succ.shape
     inv = np.empty(S, dtype=np.int32)
     for i in range(S):
@@ -328,7 +365,7 @@ def q_table_rbar(succ, pcode, ptab, rcode, rtab, terminal, gamma, V):  # pragma:
 
 @njit(cache=True, nogil=True)
 def _encode(flat, capacity):  # pragma: no cover - compiled
-    """Distinct values of flat (by bit pattern) and each element's index among them; n = -1 on overflow."""
+    """Distinct values of flat (by bits), each element's index among them, n (-1: overflow)."""
     bits = flat.view(np.int64)
     slots = np.full(capacity, -1, dtype=np.int64)
     table = np.empty(capacity // 2, dtype=np.float64)
@@ -358,7 +395,7 @@ def _encode(flat, capacity):  # pragma: no cover - compiled
 
 
 def encode(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(codes, table) with table[codes] == values bit for bit; codes uint8/uint16/int32 by table size."""
+    """(codes, table) with table[codes] == values; codes uint8, uint16 or int32 by table size."""
     flat = np.ascontiguousarray(values, dtype=np.float64).ravel()
     table, codes, n = _encode(flat, 1 << 17)
     if n < 0:

@@ -1,9 +1,11 @@
-"""Value iteration and policy evaluation on the sparse MDP form: residual stop, NotConvergedError at the limit.
+"""Value iteration and policy evaluation on the sparse MDP form: residual stop, NotConvergedError.
 
-Methods: "jacobi" (synchronous sweeps, the reference), "gauss_seidel" (in-place sweeps with states
-relabelled by increasing BFS distance to a terminal on the reverse graph, after a pessimistic first pass),
-"auto" (Gauss-Seidel: never more sweeps in practice, and ~10^4x fewer on perfect mazes). Every method
-stops only once a plain synchronous backup of the returned V moves no value by eta or more.
+Methods: "jacobi" (synchronous sweeps, the reference); "gauss_seidel" (in-place sweeps, states
+relabelled by BFS distance to a terminal, a first pass that reads only swept states, then sorted by
+value); "auto" (Gauss-Seidel: fewer sweeps on every maze measured, ~10^4x fewer on perfect mazes).
+Every method stops only once a plain synchronous backup of the returned V moves no value by eta or
+more. For an SSP with several fixed points (zero-cost improper cycles) methods may stop at different
+ones; with a unique fixed point they agree within tolerance.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ METHODS: tuple[str, ...] = ("auto", "jacobi", "gauss_seidel")
 
 @dataclass(frozen=True)
 class ValueResult:
-    """V (S,) optimal values; Q (S, A) action values of V; sweeps done; residual of the last backup."""
+    """V (S,) optimal values; Q (S, A) action values of V; sweeps done; residual of the last one."""
 
     V: np.ndarray
     Q: np.ndarray
@@ -32,7 +34,7 @@ class ValueResult:
 
 @dataclass(frozen=True)
 class _Arrays:
-    """The kernels' view of an MDP: prob and rbar = sum_k prob * reward as lossless codes into tables."""
+    """The kernels' view of an MDP: prob and rbar = sum_k prob * reward as lossless codes."""
 
     succ: np.ndarray
     pcode: np.ndarray
@@ -42,17 +44,23 @@ class _Arrays:
     terminal: np.ndarray
     gamma: float
 
-    def kernel_args(self) -> tuple[np.ndarray, ...]:
+    def kernel_args(
+        self,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return (self.succ, self.pcode, self.ptab, self.rcode, self.rtab, self.terminal)
 
     def relabelled(self, order: np.ndarray) -> _Arrays:
-        succ, pcode, rcode, term = kernels.relabel(self.succ, self.pcode, self.rcode, self.terminal, order)
+        succ, pcode, rcode, term = kernels.relabel(
+            self.succ, self.pcode, self.rcode, self.terminal, order
+        )
         return _Arrays(succ, pcode, self.ptab, rcode, self.rtab, term, self.gamma)
 
     def bytes_per_sweep(self) -> int:
         """Bytes one sweep reads from the model and V, plus the V it writes."""
         S = self.terminal.size
-        return int(self.succ.nbytes + self.pcode.nbytes + self.rcode.nbytes + self.terminal.nbytes + 16 * S)
+        return int(
+            self.succ.nbytes + self.pcode.nbytes + self.rcode.nbytes + self.terminal.nbytes + 16 * S
+        )
 
 
 def _terminal_mask(mdp: SparseMDP) -> np.ndarray:
@@ -103,7 +111,9 @@ def q_values(mdp: SparseMDP, V: np.ndarray) -> np.ndarray:
     )
 
 
-def _not_converged(what: str, sweeps: int, residual: float, eta: float, gamma: float) -> NotConvergedError:
+def _not_converged(
+    what: str, sweeps: int, residual: float, eta: float, gamma: float
+) -> NotConvergedError:
     if not np.isfinite(residual):
         why = f"values became non-finite after {sweeps} sweeps (eta {eta:.3g})."
     else:
@@ -156,7 +166,9 @@ def value_iteration(
     return ValueResult(V, Q, sweeps, residual)
 
 
-def _jacobi_optimal(arr: _Arrays, V: np.ndarray, eta: float, max_sweeps: int) -> tuple[np.ndarray, int, float]:
+def _jacobi_optimal(
+    arr: _Arrays, V: np.ndarray, eta: float, max_sweeps: int
+) -> tuple[np.ndarray, int, float]:
     W = np.empty_like(V)
     residual = np.inf
     for sweep in range(1, max_sweeps + 1):
@@ -169,8 +181,10 @@ def _jacobi_optimal(arr: _Arrays, V: np.ndarray, eta: float, max_sweeps: int) ->
     raise _not_converged("value iteration", max_sweeps, residual, eta, arr.gamma)
 
 
-# Sweep orders remembered per dynamics (the succ and prob array objects), from the first solve on them:
-# the pOAMDP and every policy evaluation reuse the task MDP's arrays (SparseMDP.with_reward), and the
+# Sweep orders remembered per dynamics (the succ and prob array objects), from the first solve on
+# them:
+# the pOAMDP and every policy evaluation reuse the task MDP's arrays (SparseMDP.with_reward), and
+# the
 # task's value order suits them far better than their own (their zero-cost moves leave ties): on a
 # 30%-wall 1000 x 1000 maze the pOAMDP needs ~13 sweeps instead of ~200. Any order gives the same
 # fixed point, so this changes speed only; identity is checked through weak references.
@@ -200,15 +214,19 @@ def _remember_order(mdp: SparseMDP, order: np.ndarray) -> None:
     _ORDER_MEMO[key] = (refs[0], refs[1], order)
 
 
-# Sweeps after which Gauss-Seidel re-sorts states by decreasing current value (first solve only). Each backup reads its
+# Sweeps after which Gauss-Seidel re-sorts states by decreasing current value (first solve only).
+# Each backup reads its
 # successors, and successors of a state on a good path are worth more than it (every move costs), so
 # high values first is close to a topological order of the optimal (or evaluated) policy; BFS hop
-# distance is not, once slips make longer paths faster. 30%-wall mazes at 1000 x 1000: 198 -> ~21 sweeps.
+# distance is not, once slips make longer paths faster. 30%-wall mazes at 1000 x 1000: 198 -> ~21
+# sweeps.
 _REORDER_AFTER = (1, 10)
 
 
-def _by_value(arr: _Arrays, order: np.ndarray, V: np.ndarray) -> tuple[_Arrays, np.ndarray, np.ndarray]:
-    """Relabel arr (already in `order`) by decreasing V; returns arrays, composed order, local permutation."""
+def _by_value(
+    arr: _Arrays, order: np.ndarray, V: np.ndarray
+) -> tuple[_Arrays, np.ndarray, np.ndarray]:
+    """Relabel arr (in `order`) by decreasing V: arrays, composed order, local permutation."""
     local = np.argsort(-V, kind="stable").astype(np.int32)
     return arr.relabelled(local), order[local], local
 
@@ -264,7 +282,7 @@ def policy_evaluation(
     max_sweeps: int = 1_000_000,
     method: str = "auto",
 ) -> np.ndarray:
-    """V^pi (S,) of policy (S, A) (action probabilities per state), by sweeps until residual < eta."""
+    """V^pi (S,) of policy (S, A) (action probabilities per state); sweeps until residual < eta."""
     _check_args(method, eta, max_sweeps)
     arr = _prepare(mdp)
     S, A = arr.rcode.shape
@@ -284,7 +302,8 @@ def policy_evaluation(
                 raise _not_converged("policy evaluation", sweep, residual, eta, arr.gamma)
         raise _not_converged("policy evaluation", max_sweeps, residual, eta, arr.gamma)
     # Without a remembered order: distance to a terminal along the policy's own moves, a topological
-    # order for a deterministic proper policy (one sweep is then exact). Re-sorting by value, which helps
+    # order for a deterministic proper policy (one sweep is then exact). Re-sorting by value, which
+    # helps
     # the optimality sweeps, slows these down (zero-cost moves tie), so it is not done here.
     order = _remembered_order(mdp)
     if order is None:
@@ -307,8 +326,10 @@ def policy_evaluation(
     raise _not_converged("policy evaluation", max_sweeps, residual, eta, arr.gamma)
 
 
-def _numpy_value_iteration(mdp: SparseMDP, *, eta: float, max_sweeps: int = 1_000_000) -> ValueResult:
-    """Plain vectorised-numpy Jacobi value iteration: the independent reference the tests compare to."""
+def _numpy_value_iteration(
+    mdp: SparseMDP, *, eta: float, max_sweeps: int = 1_000_000
+) -> ValueResult:
+    """Plain vectorised-numpy Jacobi value iteration: the independent reference of the tests."""
     term = _terminal_mask(mdp)
     V = np.zeros(mdp.n_states)
     for sweep in range(1, max_sweeps + 1):

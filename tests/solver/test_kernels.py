@@ -10,8 +10,9 @@ from solver.value_iteration import _prepare
 from tests.solver.test_value_iteration import chain, random_mdp
 
 
-@pytest.mark.parametrize("n_distinct, dtype", [(3, np.uint8), (256, np.uint8), (300, np.uint16),
-                                               (70_000, np.int32)])
+@pytest.mark.parametrize(
+    "n_distinct, dtype", [(3, np.uint8), (256, np.uint8), (300, np.uint16), (70_000, np.int32)]
+)
 def test_encode_is_lossless_and_small(n_distinct: int, dtype: type) -> None:
     rng = np.random.default_rng(n_distinct)
     pool = rng.normal(size=n_distinct)
@@ -70,8 +71,9 @@ def test_reverse_bfs_order_is_a_permutation_by_distance() -> None:
     mdp = random_mdp(9, S=60, gamma=1.0)
     arr = _prepare(mdp)
     S, A = arr.rcode.shape
-    order = kernels.reverse_bfs_order(arr.succ, arr.pcode, arr.ptab, np.ones((S, A), bool),
-                                      arr.terminal)
+    order = kernels.reverse_bfs_order(
+        arr.succ, arr.pcode, arr.ptab, np.ones((S, A), bool), arr.terminal
+    )
     assert sorted(order.tolist()) == list(range(S))
     n_term = int(mdp.terminal.sum())
     assert set(order[:n_term].tolist()) == set(np.flatnonzero(mdp.terminal).tolist())
@@ -92,8 +94,9 @@ def test_reverse_bfs_order_puts_unreachable_states_last() -> None:
     succ = mdp.succ.copy()
     succ[4] = 4  # state 4 can no longer leave
     arr = _prepare(type(mdp)(succ, mdp.prob, mdp.reward, mdp.terminal, 1.0))
-    order = kernels.reverse_bfs_order(arr.succ, arr.pcode, arr.ptab, np.ones((5, 2), bool),
-                                      arr.terminal)
+    order = kernels.reverse_bfs_order(
+        arr.succ, arr.pcode, arr.ptab, np.ones((5, 2), bool), arr.terminal
+    )
     assert order.tolist() == [0, 1, 2, 3, 4]
 
 

@@ -1,4 +1,4 @@
-"""Value iteration and policy evaluation: every method against the numpy reference, the math, pymdptoolbox."""
+"""Value iteration and policy evaluation: every method against numpy, the math, pymdptoolbox."""
 
 from __future__ import annotations
 
@@ -19,7 +19,8 @@ from solver.value_iteration import (
 )
 
 ETA = 1e-12
-# A residual below eta bounds the error by eta * (expected steps to a terminal) or eta / (1 - gamma);
+# A residual below eta bounds the error by eta * (expected steps to a terminal) or eta / (1 -
+# gamma);
 # on these small MDPs that stays far below 1e-7.
 TOL = 1e-7
 
@@ -220,8 +221,9 @@ def from_toolbox(P: np.ndarray, R: np.ndarray, gamma: float) -> SparseMDP:
 @pytest.mark.parametrize("example, gamma", [("forest", 0.96), ("forest", 0.9), ("small", 0.9)])
 @pytest.mark.parametrize("method", METHODS)
 def test_matches_pymdptoolbox_examples(example: str, gamma: float, method: str) -> None:
-    mdptoolbox = pytest.importorskip("mdptoolbox")
-    import mdptoolbox.example  # noqa: F401  (submodule import)
+    pytest.importorskip("mdptoolbox")
+    import mdptoolbox.example
+    import mdptoolbox.mdp
 
     P, R = getattr(mdptoolbox.example, example)()
     with contextlib.redirect_stdout(io.StringIO()):
@@ -229,7 +231,8 @@ def test_matches_pymdptoolbox_examples(example: str, gamma: float, method: str) 
         vi.run()
         # ValueIteration stops on the span of V_k+1 - V_k, which certifies its policy but not its V
         # (forest() stops after 4 sweeps at V = 5.93..., V* = 74.6...). Its exact values come from
-        # PolicyIteration (a linear solve), and its own Bellman operator iterated to our stopping rule.
+        # PolicyIteration (a linear solve), and its own Bellman operator iterated to our stopping
+        # rule.
         pi = mdptoolbox.mdp.PolicyIteration(P, R, gamma)
         pi.run()
     V = np.zeros(vi.S)
