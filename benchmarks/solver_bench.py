@@ -129,6 +129,12 @@ def our_sweep_seconds(mdp: SparseMDP, n: int, repeats: int) -> tuple[float, int]
     return t / n, arr.bytes_per_sweep()
 
 
+def fresh(mdp: SparseMDP) -> SparseMDP:
+    """The same MDP on new arrays: value_iteration remembers sweep orders per array object, and
+    every timed solve here must be a first solve on its dynamics."""
+    return SparseMDP(mdp.succ.copy(), mdp.prob.copy(), mdp.reward, mdp.terminal, mdp.gamma)
+
+
 def psi_sets(Q: np.ndarray, V: np.ndarray) -> np.ndarray:
     """psi (S, A): the epsilon-optimal actions Q >= V - 2 epsilon."""
     return Q >= V[:, None] - 2 * EPSILON
@@ -233,7 +239,10 @@ def main(argv: list[str] | None = None) -> None:
             ours, peer = statistics.median(ours_t), statistics.median(peer_t)
             peer_bytes = sum(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in P)
             peer_bytes += R.nbytes + 8 * S * (len(P) + 3)
-            auto_s, res = median_time(lambda mdp=mdp: value_iteration(mdp, eta=ETA), repeats)
+            copies = [fresh(mdp) for _ in range(repeats)]
+            auto_s, res = median_time(
+                lambda copies=copies: value_iteration(copies.pop(), eta=ETA), repeats
+            )
             cap = max(10, int(jacobi_budget / max(ours, 1e-9)))
             try:
                 jac_s, jac = median_time(
@@ -277,7 +286,7 @@ def main(argv: list[str] | None = None) -> None:
         "\n## pipeline (observer VI, psi, pred_action pOAMDP, evaluate mdp_s, mdp_b, pred_action)\n"
     )
     for family, side, S, mdp in pipelines:
-        runs = [pipeline(mdp) for _ in range(max(1, repeats - 2))]
+        runs = [pipeline(fresh(mdp)) for _ in range(max(1, repeats - 2))]
         med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
         parts = ", ".join(
             f"{k} {med[k]:.2f} s" for k in ("observer", "psi+reward", "pOAMDP", "evaluate x3")
