@@ -1,4 +1,4 @@
-"""Command line: `python -m solver table ...` (Table 1 model columns) and `python -m solver policy ...`.
+"""Command line: `python -m solver table ...` (Table 1 model columns), `... policy ...` (psi maps).
 
 Bad input (missing file, bad layout or config, unknown maze or policy) exits with code 2 and one
 line on stderr naming the file (and line and cell where it applies).

@@ -90,7 +90,7 @@ def expected_visits(
     dst = mdp.succ.ravel()
     live = (w > 0.0) & (~mdp.terminal[src] if mdp.terminal.size else True)
     src, dst, w = src[live], dst[live], w[live]
-    mass = np.zeros(S)
+    mass: np.ndarray = np.zeros(S)
     mass[start] = 1.0
     visits = mass.copy()
     switch = 4 * S + FAST_SWEEPS
@@ -178,7 +178,7 @@ class PolicySolution:
         return {k: float(v[i]) for i, k in enumerate(self.model.state_keys)}
 
     def sample(self, rng: np.random.Generator, max_moves: int = 10_000) -> Trajectory:
-        """Sample a run from the start (slippery outcomes included) until a terminal or max_moves."""
+        """Sample a run from the start (slippery slides included) until a terminal or max_moves."""
         return sample_trajectory(self.model, self.arrays.agent, rng, max_moves=max_moves)
 
 
@@ -250,7 +250,7 @@ def solve_policies(
     softmax_tau: float | None = None,
     mix_lambda: float | None = None,
 ) -> dict[str, PolicySolution]:
-    """solve_policy for several policies of one grid, building the model and solving the task once."""
+    """solve_policy for several policies of one grid, building the model and task solve once."""
     model = build_model(grid, p_slip=p_slip, gamma=gamma)
     task = solve_values(model.mdp, epsilon=epsilon)
     out: dict[str, PolicySolution] = {}
@@ -326,7 +326,7 @@ def config_orders(config: Mapping[str, Any]) -> tuple[str, ...]:
 
 
 def config_grid(config: Mapping[str, Any], name: str) -> Grid:
-    """Parse maze or firefighter grid `name` of a config dict ([mazes.NAME] / [firefighter.NAME])."""
+    """Parse grid `name` of a config dict ([mazes.NAME] or [firefighter.NAME])."""
     for table, kind in (("mazes", "maze"), ("firefighter", "firefighter")):
         entry = config.get(table, {}).get(name)
         if entry is not None:
@@ -353,8 +353,8 @@ def solve_options(config: Mapping[str, Any], kind: str) -> dict[str, Any]:
 def table_rows(
     grids: Sequence[Grid], orders: Sequence[str], options: Mapping[str, Any] | None = None
 ) -> list[dict[str, Any]]:
-    """Rows {"maze", "policy", "steps", "err_p"} per grid x (mdp_s, mdp_b, pred_action); mdp_b is the
-    mean over orders (steps too, though every ordering has the same length when psi is optimal)."""
+    """Rows {"maze", "policy", "steps", "err_p"} per grid x (mdp_s, mdp_b, pred_action); mdp_b is
+    the mean over orders (steps too: every ordering has the same length when psi is optimal)."""
     options = dict(options or {})
     rows: list[dict[str, Any]] = []
     for grid in grids:

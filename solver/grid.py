@@ -1,4 +1,4 @@
-"""Layout strings -> Grid: cells, walls, slippery cells, goals, start, named as in the paper ("C3")."""
+"""Layout strings -> Grid: walls, slippery cells, goals, start, named as in the paper ("C3")."""
 
 from __future__ import annotations
 
@@ -123,7 +123,7 @@ def _neighbours(x: int, y: int) -> list[tuple[int, int]]:
 
 
 def parse_grid(text: str, *, kind: str = "maze", start: str | None = None, name: str = "") -> Grid:
-    """Parse and validate a layout (first line = TOP row). Raises LayoutError naming problem and cell.
+    """Parse and validate a layout (first line = TOP row); LayoutError names the problem and cell.
 
     kind:  "maze" (legend # . ~ G S) or "firefighter" (# . ~ S F W)
     start: paper cell name overriding the layout's S (M8 has no S mark; the paper config gives B2)
@@ -184,7 +184,8 @@ def parse_grid(text: str, *, kind: str = "maze", start: str | None = None, name:
             raise LayoutError(f"{prefix}line {height - sy}, cell {start}: start inside a wall")
         if ch in (GOAL, FIRE, WATER):
             raise LayoutError(
-                f"{prefix}line {height - sy}, cell {start}: start on a {'goal' if ch == GOAL else 'fire or water'} cell"
+                f"{prefix}line {height - sy}, cell {start}: start on a"
+                f" {'goal' if ch == GOAL else 'fire or water'} cell"
             )
         start_xy = (sx, sy)
     else:

@@ -24,7 +24,7 @@ FIRE_REWARD = 1.0
 MAZE_GAMMA = 1.0
 FIREFIGHTER_GAMMA = 0.99
 
-# (dx, dy) per action index of ACTIONS; y grows upwards (row 0 at the bottom, as the paper names cells)
+# (dx, dy) per action index of ACTIONS; y grows upwards (row 0 at the bottom, as the paper)
 MOVES: tuple[tuple[int, int], ...] = ((0, 1), (1, 0), (0, -1), (-1, 0))
 assert ACTIONS == ("up", "right", "down", "left")
 
@@ -63,7 +63,7 @@ class GridModel:
 
 
 def build_model(grid: Grid, *, p_slip: float = 0.5, gamma: float | None = None) -> GridModel:
-    """The paper's model of a grid: maze SSP (gamma 1) or firefighter MDP (gamma 0.99) by default."""
+    """The paper's model of a grid: maze SSP (gamma 1) or firefighter MDP (gamma 0.99) default."""
     if not 0.0 <= p_slip <= 1.0:
         raise ValueError(f"p_slip must be in [0, 1], got {p_slip}")
     if gamma is None:
@@ -116,7 +116,7 @@ def build_model(grid: Grid, *, p_slip: float = 0.5, gamma: float | None = None) 
         reward[terminal] = 0.0
         state_cell = np.arange(C)
         state_full = np.zeros(C, dtype=bool)
-        keys = [cell_name(int(x), int(y)) for x, y in zip(xs, ys)]
+        keys = [cell_name(int(x), int(y)) for x, y in zip(xs, ys, strict=True)]
         hits = wall1
         start_cell = _cell_index(grid, cell_of, grid.start)
         start_state = start_cell

@@ -26,7 +26,7 @@ def default_eta(epsilon: float, gamma: float) -> float:
 
     gamma = 1: epsilon * 1e-3 (the paper only asks eta << epsilon, with no guarantee in SSPs);
     gamma < 1: epsilon (1 - gamma) / gamma * 1e-3, a thousand times tighter than the paper's bound,
-    so that V is within epsilon / 1000 of V* and the 2 epsilon margin of psi is not eaten by VI error.
+    so V is within epsilon / 1000 of V* and VI's error cannot eat the 2 epsilon margin of psi.
     """
     if gamma >= 1.0:
         return epsilon * 1e-3
@@ -41,7 +41,7 @@ def solve_values(
 
 
 def epsilon_optimal_sets(result: ValueResult, terminal: np.ndarray, epsilon: float) -> np.ndarray:
-    """psi (S, A) bool: Q(s, a) >= V(s) - 2 epsilon (the text's '<=' is a typo); terminals all True."""
+    """psi (S, A) bool: Q(s, a) >= V(s) - 2 epsilon (the text's '<=' is a typo); terminals True."""
     V = result.Q.max(axis=1)
     psi = result.Q >= V[:, None] - 2.0 * epsilon
     if terminal.size:
@@ -90,13 +90,13 @@ def softmax_policy(Q: np.ndarray, tau: float, terminal: np.ndarray | None = None
 
 
 def action_prediction(observer: np.ndarray) -> np.ndarray:
-    """pred(a|s) (S, A): the observer predicts uniformly among the argmax of b_s(a) = observer(a|s)."""
+    """pred(a|s) (S, A): the observer predicts uniformly in the argmax of b_s(a) = observer(a|s)."""
     best = observer >= observer.max(axis=1, keepdims=True) - TIE_TOLERANCE
     return uniform_over(best)
 
 
 def state_prediction(mdp: SparseMDP, observer: np.ndarray) -> np.ndarray:
-    """pred(s'|s) of every outcome (S, A, K): uniform over argmax_s' b_s(s') = sum_a pi(a|s) T(s,a,s')."""
+    """pred(s'|s) per outcome (S, A, K): uniform over argmax b_s(s') = sum_a pi(a|s) T(s,a,s')."""
     S, A, K = mdp.succ.shape
     succ = mdp.succ.reshape(S, A * K).astype(np.int64)
     weight = (observer[:, :, None] * mdp.prob).reshape(S, A * K)
@@ -114,7 +114,7 @@ def state_prediction(mdp: SparseMDP, observer: np.ndarray) -> np.ndarray:
 
 
 def prediction_reward(mdp: SparseMDP, observer: np.ndarray, target: str) -> np.ndarray:
-    """R_pred(s, a, s') = pred(theta|s) - 1 (S, A, K) for target 'action' or 'state'; 0 in terminals."""
+    """R_pred(s, a, s') = pred(theta|s) - 1 (S, A, K), target 'action' or 'state'; 0 in terminal."""
     S, A, K = mdp.succ.shape
     if target == "action":
         pred = np.broadcast_to(action_prediction(observer)[:, :, None], (S, A, K))
@@ -157,7 +157,7 @@ def reaches_terminal(mdp: SparseMDP, support: np.ndarray) -> np.ndarray:
 
 
 def reachable_from(mdp: SparseMDP, support: np.ndarray, start: int) -> np.ndarray:
-    """bool (S,): states reachable from start following support (S, A) bool; terminals are not left."""
+    """bool (S,): states reachable from start following support (S, A) bool (terminals not left)."""
     S = mdp.n_states
     term = mdp.terminal if mdp.terminal.size else np.zeros(S, dtype=bool)
     edge = support[:, :, None] & (mdp.prob > 0.0)
@@ -216,7 +216,8 @@ def check_proper(
             n = int(loops.sum())
             raise IllDefinedProblemError(
                 f"ill-defined SSP: the {what} problem has {n} state(s) (first: state"
-                f" {int(np.flatnonzero(loops)[0])}) where looping forever costs nothing, which beats"
+                f" {int(np.flatnonzero(loops)[0])}) where looping forever costs nothing, which"
+                " beats"
                 " every way to a terminal state: its optimal policy is improper (assumption A1"
                 " fails, as in the paper's state-predictability counterexample). Use gamma < 1 or"
                 " mix the reward with the task reward (mix_lambda)."
@@ -227,7 +228,8 @@ def check_proper(
     if bad.size:
         raise IllDefinedProblemError(
             f"ill-defined SSP: the epsilon-optimal {what} is improper, it never reaches a terminal"
-            f" state from {bad.size} state(s) (first: state {int(bad[0])}); with gamma = 1 its value"
+            f" state from {bad.size} state(s) (first: state {int(bad[0])}); with gamma = 1 its"
+            " value"
             " is not a shortest-path cost (the paper's state-predictability counterexample)."
             " Use gamma < 1 or mix the reward with the task reward (mix_lambda)."
         )
@@ -258,7 +260,8 @@ def split_policy_name(policy: str) -> tuple[str, str | None]:
     kind, _, arg = policy.partition(":")
     if kind not in POLICY_KINDS:
         raise ValueError(
-            f"unknown policy {policy!r}; expected mdp_s, mdp_b:ORDER, pred_action, pred_state or random"
+            f"unknown policy {policy!r};"
+            " expected mdp_s, mdp_b:ORDER, pred_action, pred_state or random"
         )
     if kind == "mdp_b":
         if not arg:

@@ -13,8 +13,16 @@ from ._paper import grid
 
 def test_public_names():
     for name in (
-        "ACTIONS", "Grid", "parse_grid", "LayoutError", "NotConvergedError",
-        "IllDefinedProblemError", "solve_policy", "PolicySolution", "Trajectory", "policy_table",
+        "ACTIONS",
+        "Grid",
+        "parse_grid",
+        "LayoutError",
+        "NotConvergedError",
+        "IllDefinedProblemError",
+        "solve_policy",
+        "PolicySolution",
+        "Trajectory",
+        "policy_table",
     ):
         assert hasattr(solver, name), name
     assert ACTIONS == ("up", "right", "down", "left")

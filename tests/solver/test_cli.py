@@ -27,7 +27,11 @@ M1 = """###########
 
 def run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "solver", *args], cwd=REPO, capture_output=True, text=True, timeout=120
+        [sys.executable, "-m", "solver", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
 
 
@@ -57,7 +61,9 @@ def test_table_layout_file(tmp_path):
     assert out.returncode == 0, out.stderr
     rows = json.loads(out.stdout)
     assert [(r["maze"], r["policy"]) for r in rows] == [
-        ("mine", "mdp_s"), ("mine", "mdp_b"), ("mine", "pred_action")
+        ("mine", "mdp_s"),
+        ("mine", "mdp_b"),
+        ("mine", "pred_action"),
     ]
     assert rows[1]["err_p"] == 2.0 and rows[2]["steps"] == 17
 
@@ -91,8 +97,18 @@ def test_policy_json_firefighter_keys():
 
 def test_policy_readable_arrow_map_and_options():
     out = run(
-        "policy", str(CONFIG_PATH), "--maze", "M8", "--policy", "pred_state", "--p-slip", "0.5",
-        "--epsilon", "0.001", "--gamma", "1",
+        "policy",
+        str(CONFIG_PATH),
+        "--maze",
+        "M8",
+        "--policy",
+        "pred_state",
+        "--p-slip",
+        "0.5",
+        "--epsilon",
+        "0.001",
+        "--gamma",
+        "1",
     )
     assert out.returncode == 0, out.stderr
     assert "↑" in out.stdout and "G" in out.stdout

@@ -29,7 +29,14 @@ def test_m1_names_as_the_paper():
 
 def test_column_letters_roundtrip():
     assert [column_letters(i) for i in (0, 25, 26, 27, 51, 52, 701, 702)] == [
-        "A", "Z", "AA", "AB", "AZ", "BA", "ZZ", "AAA"
+        "A",
+        "Z",
+        "AA",
+        "AB",
+        "AZ",
+        "BA",
+        "ZZ",
+        "AAA",
     ]
     for i in range(800):
         assert column_index(column_letters(i)) == i
