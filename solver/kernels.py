@@ -3,11 +3,11 @@
 Why numba: a fused single pass over the (S, A, K) arrays is what reaches memory bandwidth; numpy
 needs several temporaries per sweep (about 2x the peer at best); numba is a pure-wheel dependency.
 
-Shapes, for the sweep kernels: succ int32 (S, A, K) successor indices; probabilities as codes
-pcode (S, A, K) into a float64 table ptab; expected rewards rbar = sum_k prob * reward as codes
-rcode (S, A) into rtab (see `encode`: lossless, uint8 when at most 256 distinct values, as in
-every maze); terminal bool (S,); V float64 (S,). A sweep is bound by the bytes it reads, and
-the codes cut them from 40 to 11 per (state, action) in a 2-outcome maze (plus V).
+Shapes, for the sweep kernels: successors as offsets (S, A, K), succ = s + offset, int16 when they
+fit (grids: about +-2 rows) else int32; probabilities as codes pcode (S, A, K) into a float64 table
+ptab; expected rewards rbar = sum_k prob * reward as codes rcode (S, A) into rtab (see `encode`:
+lossless, uint8 when at most 256 distinct values, as in every maze); terminal bool (S,); V float64 (S,). A sweep is bound by the bytes it reads, and
+offsets and codes cut them from 40 to 7 per (state, action) in a 2-outcome maze (plus V).
 Gauss-Seidel kernels sweep states in index order: callers relabel the states (see `relabel`) rather
 than pass an order, so every array is read sequentially.
 """
@@ -60,9 +60,9 @@ def q_table(succ, prob, reward, terminal, gamma, V):  # pragma: no cover - compi
 
 @njit(inline="always")
 def _jacobi_sweep_body(
-    succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, A, K
+    offset, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, A, K
 ):  # pragma: no cover - compiled
-    S = succ.shape[0]
+    S = offset.shape[0]
     residual = 0.0
     for s in range(S):
         if terminal[s]:
@@ -72,7 +72,7 @@ def _jacobi_sweep_body(
             for a in range(A):
                 acc = 0.0
                 for k in range(K):
-                    acc += ptab[pcode[s, a, k]] * V[succ[s, a, k]]
+                    acc += ptab[pcode[s, a, k]] * V[s + offset[s, a, k]]
                 best = max(best, rtab[rcode[s, a]] + gamma * acc)
             V_out[s] = best
         d = abs(V_out[s] - V[s])
@@ -84,23 +84,23 @@ def _jacobi_sweep_body(
 
 @njit(cache=True, nogil=True)
 def jacobi_sweep(
-    succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out
+    offset, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out
 ):  # pragma: no cover - compiled
     """One synchronous optimality sweep V_out <- max_a Q(V); returns max |V_out - V|."""
-    A, K = succ.shape[1], succ.shape[2]
+    A, K = offset.shape[1], offset.shape[2]
     # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
     if A == 4 and K == 2:
-        return _jacobi_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, 4, 2)
+        return _jacobi_sweep_body(offset, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, 4, 2)
     if A == 4 and K == 1:
-        return _jacobi_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, 4, 1)
-    return _jacobi_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, A, K)
+        return _jacobi_sweep_body(offset, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, 4, 1)
+    return _jacobi_sweep_body(offset, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, A, K)
 
 
 @njit(inline="always")
 def _jacobi_policy_sweep_body(
-    succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, A, K
+    offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, A, K
 ):  # pragma: no cover - compiled
-    S = succ.shape[0]
+    S = offset.shape[0]
     residual = 0.0
     for s in range(S):
         if terminal[s]:
@@ -112,7 +112,7 @@ def _jacobi_policy_sweep_body(
                 if w != 0.0:
                     acc = 0.0
                     for k in range(K):
-                        acc += ptab[pcode[s, a, k]] * V[succ[s, a, k]]
+                        acc += ptab[pcode[s, a, k]] * V[s + offset[s, a, k]]
                     v += w * (rtab[rcode[s, a]] + gamma * acc)
             V_out[s] = v
         d = abs(V_out[s] - V[s])
@@ -123,29 +123,29 @@ def _jacobi_policy_sweep_body(
 
 @njit(cache=True, nogil=True)
 def jacobi_policy_sweep(
-    succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out
+    offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out
 ):  # pragma: no cover - compiled
     """One synchronous evaluation sweep V_out <- sum_a policy * Q(V); returns max |V_out - V|."""
-    A, K = succ.shape[1], succ.shape[2]
+    A, K = offset.shape[1], offset.shape[2]
     # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
     if A == 4 and K == 2:
         return _jacobi_policy_sweep_body(
-            succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, 4, 2
+            offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, 4, 2
         )
     if A == 4 and K == 1:
         return _jacobi_policy_sweep_body(
-            succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, 4, 1
+            offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, 4, 1
         )
     return _jacobi_policy_sweep_body(
-        succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, A, K
+        offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, A, K
     )
 
 
 @njit(inline="always")
 def _gauss_seidel_sweep_body(
-    succ, pcode, ptab, rcode, rtab, terminal, gamma, V, A, K
+    offset, pcode, ptab, rcode, rtab, terminal, gamma, V, A, K
 ):  # pragma: no cover - compiled
-    S = succ.shape[0]
+    S = offset.shape[0]
     residual = 0.0
     for s in range(S):
         if terminal[s]:
@@ -155,7 +155,7 @@ def _gauss_seidel_sweep_body(
             for a in range(A):
                 acc = 0.0
                 for k in range(K):
-                    acc += ptab[pcode[s, a, k]] * V[succ[s, a, k]]
+                    acc += ptab[pcode[s, a, k]] * V[s + offset[s, a, k]]
                 new = max(new, rtab[rcode[s, a]] + gamma * acc)
         d = abs(new - V[s])
         if d > residual or d != d:
@@ -166,23 +166,23 @@ def _gauss_seidel_sweep_body(
 
 @njit(cache=True, nogil=True)
 def gauss_seidel_sweep(
-    succ, pcode, ptab, rcode, rtab, terminal, gamma, V
+    offset, pcode, ptab, rcode, rtab, terminal, gamma, V
 ):  # pragma: no cover - compiled
     """One in-place optimality sweep in index order; returns the largest change made."""
-    A, K = succ.shape[1], succ.shape[2]
+    A, K = offset.shape[1], offset.shape[2]
     # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
     if A == 4 and K == 2:
-        return _gauss_seidel_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, 4, 2)
+        return _gauss_seidel_sweep_body(offset, pcode, ptab, rcode, rtab, terminal, gamma, V, 4, 2)
     if A == 4 and K == 1:
-        return _gauss_seidel_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, 4, 1)
-    return _gauss_seidel_sweep_body(succ, pcode, ptab, rcode, rtab, terminal, gamma, V, A, K)
+        return _gauss_seidel_sweep_body(offset, pcode, ptab, rcode, rtab, terminal, gamma, V, 4, 1)
+    return _gauss_seidel_sweep_body(offset, pcode, ptab, rcode, rtab, terminal, gamma, V, A, K)
 
 
 @njit(inline="always")
 def _gauss_seidel_policy_sweep_body(
-    succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, A, K
+    offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, A, K
 ):  # pragma: no cover - compiled
-    S = succ.shape[0]
+    S = offset.shape[0]
     residual = 0.0
     for s in range(S):
         new = 0.0
@@ -192,7 +192,7 @@ def _gauss_seidel_policy_sweep_body(
                 if w != 0.0:
                     acc = 0.0
                     for k in range(K):
-                        acc += ptab[pcode[s, a, k]] * V[succ[s, a, k]]
+                        acc += ptab[pcode[s, a, k]] * V[s + offset[s, a, k]]
                     new += w * (rtab[rcode[s, a]] + gamma * acc)
         d = abs(new - V[s])
         if d > residual or d != d:
@@ -203,27 +203,27 @@ def _gauss_seidel_policy_sweep_body(
 
 @njit(cache=True, nogil=True)
 def gauss_seidel_policy_sweep(
-    succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V
+    offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V
 ):  # pragma: no cover - compiled
     """One in-place evaluation sweep in index order; returns the largest change made."""
-    A, K = succ.shape[1], succ.shape[2]
+    A, K = offset.shape[1], offset.shape[2]
     # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
     if A == 4 and K == 2:
         return _gauss_seidel_policy_sweep_body(
-            succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, 4, 2
+            offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, 4, 2
         )
     if A == 4 and K == 1:
         return _gauss_seidel_policy_sweep_body(
-            succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, 4, 1
+            offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, 4, 1
         )
     return _gauss_seidel_policy_sweep_body(
-        succ, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, A, K
+        offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, A, K
     )
 
 
 @njit(cache=True, nogil=True)
 def gauss_seidel_first_pass(
-    succ, pcode, ptab, rcode, rtab, terminal, gamma, V
+    offset, pcode, ptab, rcode, rtab, terminal, gamma, V
 ):  # pragma: no cover - compiled
     """First in-place optimality sweep, never reading a not-yet-swept value; returns the max change.
 
@@ -235,7 +235,7 @@ def gauss_seidel_first_pass(
     reaching a lower index gets an ordinary backup. Later sweeps are ordinary, so the fixed point
     and the final residual test are those of plain value iteration; only the starting point changes.
     """
-    S, A, K = succ.shape
+    S, A, K = offset.shape
     residual = 0.0
     for s in range(S):
         if terminal[s]:
@@ -249,7 +249,7 @@ def gauss_seidel_first_pass(
                 p_low = 0.0
                 for k in range(K):
                     p = ptab[pcode[s, a, k]]
-                    t = succ[s, a, k]
+                    t = s + offset[s, a, k]
                     v = p * V[t]
                     acc_all += v
                     if t < s:
@@ -268,13 +268,13 @@ def gauss_seidel_first_pass(
 
 
 @njit(cache=True, nogil=True)
-def reverse_bfs_order(succ, pcode, ptab, active, terminal):  # pragma: no cover - compiled
+def reverse_bfs_order(offset, pcode, ptab, active, terminal):  # pragma: no cover - compiled
     """States by increasing BFS distance to a terminal on the reverse graph: int32 (S,), new -> old.
 
-    Edges are (s -> succ[s, a, k]) with prob > 0 and active[s, a]; states that reach no terminal
+    Edges are (s -> s + offset[s, a, k]) with prob > 0 and active[s, a]; states that reach no terminal
     follow in index order. With no terminals this is the identity.
     """
-    S, A, K = succ.shape
+    S, A, K = offset.shape
     count = np.zeros(S + 1, dtype=np.int64)
     for s in range(S):
         if terminal[s]:
@@ -284,7 +284,7 @@ def reverse_bfs_order(succ, pcode, ptab, active, terminal):  # pragma: no cover 
                 continue
             for k in range(K):
                 if ptab[pcode[s, a, k]] != 0.0:
-                    count[succ[s, a, k] + 1] += 1
+                    count[s + offset[s, a, k] + 1] += 1
     for i in range(S):
         count[i + 1] += count[i]
     fill = count[:-1].copy()
@@ -297,7 +297,7 @@ def reverse_bfs_order(succ, pcode, ptab, active, terminal):  # pragma: no cover 
                 continue
             for k in range(K):
                 if ptab[pcode[s, a, k]] != 0.0:
-                    t = succ[s, a, k]
+                    t = s + offset[s, a, k]
                     pred[fill[t]] = s
                     fill[t] += 1
     order = np.empty(S, dtype=np.int32)
@@ -326,13 +326,14 @@ def reverse_bfs_order(succ, pcode, ptab, active, terminal):  # pragma: no cover 
 
 
 @njit(cache=True, nogil=True)
-def relabel(succ, pcode, rcode, terminal, order):  # pragma: no cover - compiled
-    """The same MDP with state order[i] renamed i: (succ, pcode, rcode, terminal), in one pass."""
-    S, A, K = succ.shape
+def relabel(offset, pcode, rcode, terminal, order):  # pragma: no cover - compiled
+    """The same MDP with state order[i] renamed i: (offset, pcode, rcode, terminal), in one pass."""
+    S, A, K = offset.shape
     inv = np.empty(S, dtype=np.int32)
     for i in range(S):
         inv[order[i]] = i
-    succ_r = np.empty_like(succ)
+    # Relabelled offsets may outgrow int16: int32 here, the caller narrows them again if it can.
+    offset_r = np.empty(offset.shape, dtype=np.int32)
     pcode_r = np.empty_like(pcode)
     rcode_r = np.empty_like(rcode)
     term_r = np.empty_like(terminal)
@@ -342,15 +343,17 @@ def relabel(succ, pcode, rcode, terminal, order):  # pragma: no cover - compiled
         for a in range(A):
             rcode_r[i, a] = rcode[s, a]
             for k in range(K):
-                succ_r[i, a, k] = inv[succ[s, a, k]]
+                offset_r[i, a, k] = inv[s + offset[s, a, k]] - i
                 pcode_r[i, a, k] = pcode[s, a, k]
-    return succ_r, pcode_r, rcode_r, term_r
+    return offset_r, pcode_r, rcode_r, term_r
 
 
 @njit(cache=True, nogil=True)
-def q_table_rbar(succ, pcode, ptab, rcode, rtab, terminal, gamma, V):  # pragma: no cover - compiled
-    """Q (S, A) = rbar + gamma * sum_k prob * V[succ]; terminal rows are 0."""
-    S, A, K = succ.shape
+def q_table_rbar(
+    offset, pcode, ptab, rcode, rtab, terminal, gamma, V
+):  # pragma: no cover - compiled
+    """Q (S, A) = rbar + gamma * sum_k prob * V[s + offset]; terminal rows are 0."""
+    S, A, K = offset.shape
     Q = np.zeros((S, A))
     for s in range(S):
         if terminal[s]:
@@ -358,7 +361,7 @@ def q_table_rbar(succ, pcode, ptab, rcode, rtab, terminal, gamma, V):  # pragma:
         for a in range(A):
             acc = 0.0
             for k in range(K):
-                acc += ptab[pcode[s, a, k]] * V[succ[s, a, k]]
+                acc += ptab[pcode[s, a, k]] * V[s + offset[s, a, k]]
             Q[s, a] = rtab[rcode[s, a]] + gamma * acc
     return Q
 
@@ -392,6 +395,12 @@ def _encode(flat, capacity):  # pragma: no cover - compiled
                 break
             h = (h + 1) & mask
     return table, codes, n
+
+
+def narrow_offsets(offset: np.ndarray) -> np.ndarray:
+    """offset as int16 when every value fits (half the bytes per sweep of int32), else int32."""
+    small = offset.size == 0 or (offset.min() >= -(1 << 15) and offset.max() < 1 << 15)
+    return offset.astype(np.int16 if small else np.int32)
 
 
 def encode(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

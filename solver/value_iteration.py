@@ -36,7 +36,7 @@ class ValueResult:
 class _Arrays:
     """The kernels' view of an MDP: prob and rbar = sum_k prob * reward as lossless codes."""
 
-    succ: np.ndarray
+    offset: np.ndarray
     pcode: np.ndarray
     ptab: np.ndarray
     rcode: np.ndarray
@@ -47,19 +47,24 @@ class _Arrays:
     def kernel_args(
         self,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        return (self.succ, self.pcode, self.ptab, self.rcode, self.rtab, self.terminal)
+        return (self.offset, self.pcode, self.ptab, self.rcode, self.rtab, self.terminal)
 
     def relabelled(self, order: np.ndarray) -> _Arrays:
-        succ, pcode, rcode, term = kernels.relabel(
-            self.succ, self.pcode, self.rcode, self.terminal, order
+        offset, pcode, rcode, term = kernels.relabel(
+            self.offset, self.pcode, self.rcode, self.terminal, order
         )
-        return _Arrays(succ, pcode, self.ptab, rcode, self.rtab, term, self.gamma)
+        offset = kernels.narrow_offsets(offset)
+        return _Arrays(offset, pcode, self.ptab, rcode, self.rtab, term, self.gamma)
 
     def bytes_per_sweep(self) -> int:
         """Bytes one sweep reads from the model and V, plus the V it writes."""
         S = self.terminal.size
         return int(
-            self.succ.nbytes + self.pcode.nbytes + self.rcode.nbytes + self.terminal.nbytes + 16 * S
+            self.offset.nbytes
+            + self.pcode.nbytes
+            + self.rcode.nbytes
+            + self.terminal.nbytes
+            + 16 * S
         )
 
 
@@ -91,9 +96,10 @@ def _prepare(mdp: SparseMDP) -> _Arrays:
     if not used.all() and used.any():
         succ = np.ascontiguousarray(succ[:, :, used])
         prob = np.ascontiguousarray(prob[:, :, used])
+    offset = kernels.narrow_offsets(succ - np.arange(S, dtype=np.int64)[:, None, None])
     pcode, ptab = kernels.encode(prob)
     rcode, rtab = kernels.encode(rbar)
-    return _Arrays(succ, pcode, ptab, rcode, rtab, _terminal_mask(mdp), float(mdp.gamma))
+    return _Arrays(offset, pcode, ptab, rcode, rtab, _terminal_mask(mdp), float(mdp.gamma))
 
 
 def q_values(mdp: SparseMDP, V: np.ndarray) -> np.ndarray:
@@ -244,7 +250,7 @@ def _gauss_seidel_optimal(
     reorder_after = _REORDER_AFTER if order is None else ()
     if order is None:
         order = kernels.reverse_bfs_order(
-            arr.succ, arr.pcode, arr.ptab, np.ones((S, A), dtype=bool), arr.terminal
+            arr.offset, arr.pcode, arr.ptab, np.ones((S, A), dtype=bool), arr.terminal
         )
     rel = arr.relabelled(order)
     Vr = V[order]
@@ -307,7 +313,7 @@ def policy_evaluation(
     # the optimality sweeps, slows these down (zero-cost moves tie), so it is not done here.
     order = _remembered_order(mdp)
     if order is None:
-        order = kernels.reverse_bfs_order(arr.succ, arr.pcode, arr.ptab, pi > 0.0, arr.terminal)
+        order = kernels.reverse_bfs_order(arr.offset, arr.pcode, arr.ptab, pi > 0.0, arr.terminal)
     rel = arr.relabelled(order)
     pi_r = np.ascontiguousarray(pi[order])
     W = np.empty_like(V)

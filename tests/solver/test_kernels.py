@@ -72,7 +72,7 @@ def test_reverse_bfs_order_is_a_permutation_by_distance() -> None:
     arr = _prepare(mdp)
     S, A = arr.rcode.shape
     order = kernels.reverse_bfs_order(
-        arr.succ, arr.pcode, arr.ptab, np.ones((S, A), bool), arr.terminal
+        arr.offset, arr.pcode, arr.ptab, np.ones((S, A), bool), arr.terminal
     )
     assert sorted(order.tolist()) == list(range(S))
     n_term = int(mdp.terminal.sum())
@@ -95,7 +95,7 @@ def test_reverse_bfs_order_puts_unreachable_states_last() -> None:
     succ[4] = 4  # state 4 can no longer leave
     arr = _prepare(type(mdp)(succ, mdp.prob, mdp.reward, mdp.terminal, 1.0))
     order = kernels.reverse_bfs_order(
-        arr.succ, arr.pcode, arr.ptab, np.ones((5, 2), bool), arr.terminal
+        arr.offset, arr.pcode, arr.ptab, np.ones((5, 2), bool), arr.terminal
     )
     assert order.tolist() == [0, 1, 2, 3, 4]
 
@@ -124,3 +124,13 @@ def test_nan_residual_is_reported_not_hidden() -> None:
     V = np.array([0.0, np.nan, 0.0, 0.0])
     out = np.empty(4)
     assert np.isnan(kernels.jacobi_sweep(*arr.kernel_args(), 1.0, V, out))
+
+
+def test_offsets_narrow_to_int16_only_when_they_fit() -> None:
+    assert kernels.narrow_offsets(np.array([-32768, 32767])).dtype == np.int16
+    assert kernels.narrow_offsets(np.array([-32769, 0])).dtype == np.int32
+    assert kernels.narrow_offsets(np.array([0, 32768])).dtype == np.int32
+    big = random_mdp(0, S=70_000, A=2, K=2, gamma=0.9)  # random successors: offsets need int32
+    arr = _prepare(big)
+    assert arr.offset.dtype == np.int32
+    np.testing.assert_array_equal(arr.offset + np.arange(big.n_states)[:, None, None], big.succ)
