@@ -6,8 +6,9 @@ needs several temporaries per sweep (about 2x the peer at best); numba is a pure
 Shapes, for the sweep kernels: successors as offsets (S, A, K), succ = s + offset, int16 when they
 fit (grids: about +-2 rows) else int32; probabilities as codes pcode (S, A, K) into a float64 table
 ptab; expected rewards rbar = sum_k prob * reward as codes rcode (S, A) into rtab (see `encode`:
-lossless, uint8 when at most 256 distinct values, as in every maze); terminal bool (S,); V float64 (S,). A sweep is bound by the bytes it reads, and
-offsets and codes cut them from 40 to 7 per (state, action) in a 2-outcome maze (plus V).
+lossless, uint8 when at most 256 distinct values, as in every maze); terminal bool (S,); V float64
+(S,). A sweep is bound by the bytes it reads, and offsets and codes cut them from 40 to 7 per
+(state, action) in a 2-outcome maze (plus V).
 Gauss-Seidel kernels sweep states in index order: callers relabel the states (see `relabel`) rather
 than pass an order, so every array is read sequentially.
 """
@@ -271,8 +272,8 @@ def gauss_seidel_first_pass(
 def reverse_bfs_order(offset, pcode, ptab, active, terminal):  # pragma: no cover - compiled
     """States by increasing BFS distance to a terminal on the reverse graph: int32 (S,), new -> old.
 
-    Edges are (s -> s + offset[s, a, k]) with prob > 0 and active[s, a]; states that reach no terminal
-    follow in index order. With no terminals this is the identity.
+    Edges are (s -> s + offset[s, a, k]) with prob > 0 and active[s, a]; states that reach no
+    terminal follow in index order. With no terminals this is the identity.
     """
     S, A, K = offset.shape
     count = np.zeros(S + 1, dtype=np.int64)
