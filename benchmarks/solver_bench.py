@@ -14,8 +14,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -192,6 +195,22 @@ def jit_warmup() -> tuple[float, str]:
     return seconds, "loaded from numba's cache" if hits else "compiled"
 
 
+def cold_jit_seconds() -> float:
+    """jit_warmup in a fresh interpreter with an empty numba cache: the real compile time."""
+    root = str(Path(__file__).resolve().parents[1])
+    code = (
+        f"import sys, time; sys.path.insert(0, {root!r}); t = time.perf_counter(); "
+        "from benchmarks.solver_bench import jit_warmup; jit_warmup(); "
+        "print(time.perf_counter() - t)"
+    )
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        out = subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+        )
+    return float(out.stdout.strip().splitlines()[-1])
+
+
 def fmt(x: float | None, spec: str = ".2f") -> str:
     return "—" if x is None else format(x, spec)
 
@@ -211,6 +230,10 @@ def main(argv: list[str] | None = None) -> None:
     bw = read_bandwidth(0.5 if args.quick else 1.5, repeats)
     print(f"# solver benchmark  (eta = {ETA:g}, epsilon = {EPSILON:g}; medians of {repeats} runs)")
     print(f"JIT warm-up: {warm:.2f} s ({how}), excluded from every figure below")
+    if not args.quick:
+        print(
+            f"JIT compile from an empty numba cache (imports included): {cold_jit_seconds():.1f} s"
+        )
     print(f"single-core read bandwidth (numpy sum): {bw / 1e9:.1f} GB/s\n")
     head = (
         "| family | side | states | ours ms/sweep | % read bw | peer ms/sweep | peer % bw | ratio "
