@@ -238,6 +238,16 @@ def parse_grid(text: str, *, kind: str = "maze", start: str | None = None, name:
             f"{prefix}line {height - g[1]}, cell {cell_name(*g)}: {what} unreachable from the start"
             f" {cell_name(*start_xy)}"
         )
+    # An open pocket the agent can never enter has no way to a goal: with gamma = 1 its values
+    # diverge, so it is refused like the other malformed layouts (wall it in with '#').
+    for i, line in enumerate(lines):
+        y = height - 1 - i
+        for x, ch in enumerate(line):
+            if ch != WALL and (x, y) not in seen:
+                raise LayoutError(
+                    f"{prefix}line {i + 1}, cell {cell_name(x, y)}: open cell unreachable from the"
+                    f" start {cell_name(*start_xy)} (fill the pocket with '#')"
+                )
     return Grid(
         rows=tuple(lines),
         kind=kind,

@@ -64,6 +64,11 @@ def test_a_good_layout():
         (GOOD.replace("#S..#", ".S..#"), {}, "line 2, cell A3: open border"),
         (GOOD.replace("#####\n#S", "##.##\n#S", 1), {}, "line 1, cell C4: open border"),
         (GOOD, {"kind": "firefighter"}, "line 4, cell D1: unknown character 'G'"),
+        (
+            "######\n#S..G#\n##.###\n#.####\n######",
+            {},
+            "line 4, cell B1: open cell unreachable from the start B3",
+        ),
         ("", {}, "empty layout"),
     ],
 )
@@ -92,3 +97,9 @@ def test_firefighter_needs_fire_and_water():
     assert g.goals == ["D1"] and g.waters == ["C3"] and g.fires == ["D1"]
     with pytest.raises(LayoutError, match="unknown grid kind"):
         parse_grid(GOOD, kind="chess")
+
+
+def test_cells_behind_a_goal_are_unreachable():
+    """The agent stops on entering a terminal: what lies only behind it is a pocket too."""
+    with pytest.raises(LayoutError, match="line 2, cell E1: open cell unreachable"):
+        parse_grid("######\n#S.G.#\n######")
