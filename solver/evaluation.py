@@ -317,23 +317,41 @@ def _solver_options(config: Mapping[str, Any]) -> dict[str, Any]:
 
 def config_orders(config: Mapping[str, Any]) -> tuple[str, ...]:
     """The mdp_b orderings of [mdp_b] orders (default DEFAULT_ORDERS), validated."""
-    orders = tuple(config.get("mdp_b", {}).get("orders", DEFAULT_ORDERS))
-    if not orders:
+    raw = config.get("mdp_b", {}).get("orders", DEFAULT_ORDERS)
+    if not isinstance(raw, (list, tuple)) or not all(isinstance(o, str) for o in raw):
+        raise ValueError('[mdp_b] orders must be a list of strings such as "urdl"')
+    if not raw:
         raise ValueError("[mdp_b] orders is empty")
-    for o in orders:
-        parse_order(o)
-    return orders
+    for o in raw:
+        try:
+            parse_order(o)
+        except ValueError as exc:
+            raise ValueError(f"[mdp_b] orders: {exc}") from None
+    return tuple(raw)
 
 
 def config_grid(config: Mapping[str, Any], name: str) -> Grid:
     """Parse grid `name` of a config dict ([mazes.NAME] or [firefighter.NAME])."""
     for table, kind in (("mazes", "maze"), ("firefighter", "firefighter")):
-        entry = config.get(table, {}).get(name)
-        if entry is not None:
-            if "layout" not in entry:
-                raise ValueError(f"[{table}.{name}]: missing 'layout'")
-            return parse_grid(entry["layout"], kind=kind, start=entry.get("start"), name=name)
-    known = sorted(config.get("mazes", {})) + sorted(config.get("firefighter", {}))
+        section = config.get(table, {})
+        if not isinstance(section, Mapping):
+            raise ValueError(f"[{table}] must be a table of grids")
+        entry = section.get(name)
+        if entry is None:
+            continue
+        where = f"[{table}.{name}]"
+        if not isinstance(entry, Mapping):
+            raise ValueError(f"{where} must be a table with a 'layout'")
+        layout, start = entry.get("layout"), entry.get("start")
+        if not isinstance(layout, str):
+            raise ValueError(f"{where}: 'layout' must be a string (a ''' block of rows)")
+        if start is not None and not isinstance(start, str):
+            raise ValueError(f"{where}: 'start' must be a cell name such as \"B2\"")
+        for flag in ("test_phase", "reconstruction"):
+            if flag in entry and not isinstance(entry[flag], bool):
+                raise ValueError(f"{where}: '{flag}' must be true or false")
+        return parse_grid(layout, kind=kind, start=start, name=name)
+    known = [n for t in ("mazes", "firefighter") for n in config.get(t, {})]
     raise ValueError(f"unknown maze {name!r}; the config has {', '.join(known) or 'none'}")
 
 

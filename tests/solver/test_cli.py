@@ -153,3 +153,9 @@ def test_bad_config_exits_2(tmp_path):
     out = run("table", str(bad), "--json")
     assert out.returncode == 2 and "no goal" in out.stderr and str(bad) in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
+    bad.write_text("[mazes.M1]\ntest_phase = true\nlayout = 3\n")
+    out = run("table", str(bad), "--json")
+    assert out.returncode == 2 and "[mazes.M1]: 'layout' must be a string" in out.stderr
+    bad.write_text('[mdp_b]\norders = ["urdl", "uurl"]\n')
+    out = run("policy", str(bad), "--maze", "M1", "--policy", "mdp_s")
+    assert out.returncode == 2 and "unknown maze 'M1'" in out.stderr
