@@ -106,7 +106,10 @@ def cmd_table(args: argparse.Namespace) -> int:
         if args.config:
             raise BadInput("table: give either CONFIG or --layout FILE, not both")
         grid = _read_layout(args.layout, "maze", args.start)
-        rows = table_rows([grid], DEFAULT_ORDERS, _overrides(args))
+        try:
+            rows = table_rows([grid], DEFAULT_ORDERS, _overrides(args))
+        except ValueError as exc:  # a bad option value
+            raise BadInput(f"{args.layout}: {exc}") from None
     else:
         if not args.config:
             raise BadInput("table: give CONFIG or --layout FILE")

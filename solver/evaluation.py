@@ -251,6 +251,8 @@ def solve_policies(
     mix_lambda: float | None = None,
 ) -> dict[str, PolicySolution]:
     """solve_policy for several policies of one grid, building the model and task solve once."""
+    if not epsilon > 0.0:
+        raise ValueError(f"epsilon must be > 0, got {epsilon}")
     model = build_model(grid, p_slip=p_slip, gamma=gamma)
     task = solve_values(model.mdp, epsilon=epsilon)
     out: dict[str, PolicySolution] = {}

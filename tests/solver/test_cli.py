@@ -123,6 +123,12 @@ def test_policy_readable_arrow_map_and_options():
         (["policy", str(CONFIG_PATH), "--maze", "M1", "--policy", "mdp_b:urdd"], "permutation"),
         (["policy", str(CONFIG_PATH), "--maze", "M1"], "--policy"),
         (["frobnicate"], "invalid choice"),
+        (["table", str(CONFIG_PATH), "--p-slip", "2"], "p_slip must be in [0, 1]"),
+        (["table", str(CONFIG_PATH), "--epsilon", "0"], "epsilon must be > 0"),
+        (
+            ["policy", str(CONFIG_PATH), "--maze", "F1", "--policy", "mdp_s", "--gamma", "1"],
+            "gamma",
+        ),
     ],
 )
 def test_bad_input_exits_2_with_one_line(args, needle):
