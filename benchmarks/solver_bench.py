@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import io
 import os
 import statistics
@@ -53,6 +54,20 @@ def median_time(fn: Callable[[], object], repeats: int) -> tuple[float, object]:
         out = fn()
         times.append(time.perf_counter() - t)
     return statistics.median(times), out
+
+
+_PROBE = np.ones(0)
+
+
+def bw_probe() -> float:
+    """One quick read-bandwidth sample (sum of a 0.5 GiB array), taken next to each measurement."""
+    global _PROBE
+    if _PROBE.size == 0:
+        _PROBE = np.ones(2**26)
+        _PROBE.sum()
+    t = time.perf_counter()
+    _PROBE.sum()
+    return _PROBE.nbytes / (time.perf_counter() - t)
 
 
 def read_bandwidth(gib: float, repeats: int) -> float:
@@ -111,25 +126,27 @@ def peer_loop(vi, V: np.ndarray, max_sweeps: int, budget_s: float) -> tuple[np.n
     return V, sweep, False
 
 
-def peer_sweep_seconds(vi, n: int, repeats: int) -> float:
+def peer_sweep_seconds(vi, n: int) -> float:
+    """Seconds per sweep of the toolbox's loop body, exactly n sweeps (no early stop)."""
     V = np.zeros(vi.S)
-    t, _ = median_time(lambda: peer_loop(vi, V, n, np.inf), repeats)
-    return t / n
+    t = time.perf_counter()
+    for _ in range(n):
+        Vprev = V.copy()
+        _, V = vi._bellmanOperator(V)
+        np.max(np.abs(V - Vprev))
+    return (time.perf_counter() - t) / n
 
 
-def our_sweep_seconds(mdp: SparseMDP, n: int, repeats: int) -> tuple[float, int]:
-    arr = _prepare(mdp)
-    V, W = np.zeros(mdp.n_states), np.empty(mdp.n_states)
+def our_sweep_seconds(arr, n: int) -> float:
+    """Seconds per fused Jacobi sweep (the kernel alone: arrays prepared, JIT warm)."""
+    S = arr.terminal.size
+    V, W = np.zeros(S), np.empty(S)
     args = arr.kernel_args()
-
-    def sweeps() -> None:
-        nonlocal V, W
-        for _ in range(n):
-            kernels.jacobi_sweep(*args, arr.gamma, V, W)
-            V, W = W, V
-
-    t, _ = median_time(sweeps, repeats)
-    return t / n, arr.bytes_per_sweep()
+    t = time.perf_counter()
+    for _ in range(n):
+        kernels.jacobi_sweep(*args, arr.gamma, V, W)
+        V, W = W, V
+    return (time.perf_counter() - t) / n
 
 
 def fresh(mdp: SparseMDP) -> SparseMDP:
@@ -181,13 +198,29 @@ def pipeline(mdp: SparseMDP) -> dict[str, float]:
 
 
 def jit_warmup() -> tuple[float, str]:
-    """Seconds of the first calls (numba compile, or its on-disk cache), kept out of the timings."""
+    """Seconds of the first calls (numba compile, or its on-disk cache), kept out of the timings.
+
+    Every specialisation a timed run can meet: K = 1 and 2, int16 and int32 offsets (relabelled
+    large mazes can need int32)."""
     t = time.perf_counter()
-    mdp = family_mdp("rooms", 12)
-    res = value_iteration(mdp, eta=ETA)
-    value_iteration(mdp, eta=ETA, method="jacobi")
-    policy_evaluation(mdp, uniform(psi_sets(res.Q, res.V)), eta=ETA)
-    policy_evaluation(mdp, uniform(psi_sets(res.Q, res.V)), eta=ETA, method="jacobi")
+    for mdp in (family_mdp("rooms", 12), family_mdp("perfect", 13)):
+        res = value_iteration(mdp, eta=ETA)
+        value_iteration(mdp, eta=ETA, method="jacobi")
+        policy = uniform(psi_sets(res.Q, res.V))
+        policy_evaluation(mdp, policy, eta=ETA)
+        policy_evaluation(mdp, policy, eta=ETA, method="jacobi")
+        arr = _prepare(mdp)
+        wide = dataclasses.replace(arr, offset=arr.offset.astype(np.int32))
+        S, A = arr.rcode.shape
+        V, W = np.zeros(S), np.empty(S)
+        for a in (wide, wide.relabelled(np.arange(S, dtype=np.int32))):
+            kernels.jacobi_sweep(*a.kernel_args(), 1.0, V, W)
+            kernels.jacobi_policy_sweep(*a.kernel_args(), 1.0, policy, V, W)
+            kernels.gauss_seidel_first_pass(*a.kernel_args(), 1.0, V)
+            kernels.gauss_seidel_sweep(*a.kernel_args(), 1.0, V)
+            kernels.gauss_seidel_policy_sweep(*a.kernel_args(), 1.0, policy, V)
+            kernels.q_table_rbar(*a.kernel_args(), 1.0, V)
+            kernels.reverse_bfs_order(a.offset, a.pcode, a.ptab, policy > 0, a.terminal)
     seconds = time.perf_counter() - t
     hits = sum(
         sum(k.stats.cache_hits.values()) for k in (kernels.jacobi_sweep, kernels.gauss_seidel_sweep)
@@ -227,16 +260,21 @@ def main(argv: list[str] | None = None) -> None:
     jacobi_budget = 3.0 if args.quick else 60.0
 
     warm, how = jit_warmup()
-    bw = read_bandwidth(0.5 if args.quick else 1.5, repeats)
+    bw_gib = 0.5 if args.quick else 1.5
+    bw = read_bandwidth(bw_gib, repeats)
     print(f"# solver benchmark  (eta = {ETA:g}, epsilon = {EPSILON:g}; medians of {repeats} runs)")
     print(f"JIT warm-up: {warm:.2f} s ({how}), excluded from every figure below")
     if not args.quick:
         print(
             f"JIT compile from an empty numba cache (imports included): {cold_jit_seconds():.1f} s"
         )
-    print(f"single-core read bandwidth (numpy sum): {bw / 1e9:.1f} GB/s\n")
+    print(
+        f"single-core read bandwidth (numpy sum of {bw_gib:g} GiB): {bw / 1e9:.1f} GB/s; *the "
+        "ours-% column divides by a 0.5 GiB sample taken next to each of its measurements, "
+        "the peer's by this figure. Ratio: median of paired peer/ours sweep times.\n"
+    )
     head = (
-        "| family | side | states | ours ms/sweep | % read bw | peer ms/sweep | peer % bw | ratio "
+        "| family | side | states | ours ms/sweep | % read bw* | peer ms/sweep | peer % bw | ratio "
         "| ours auto sweeps | auto s | ours Jacobi sweeps | Jacobi s | peer sweeps | peer s "
         "| shipped build s | max abs dV | answers |"
     )
@@ -247,19 +285,26 @@ def main(argv: list[str] | None = None) -> None:
         for side in sides:
             mdp = family_mdp(family, side)
             S = mdp.n_states
-            n = max(5, min(200, int(2e6 // S)))
+            n = max(5, min(2000, int(2e7 // S)))  # ~0.2 s of our sweeps per measurement
             P, R = to_toolbox(mdp)
             shipped_s = None
             if S <= (1_000 if args.quick else SHIPPED_MAX_STATES):
                 shipped_s, _ = median_time(lambda P=P, R=R: build_peer(P, R, checked=True), 1)
             vi = build_peer(P, R, checked=False)
-            # Interleave ours and the peer's so machine noise hits both alike.
-            ours_t, nbytes, peer_t = [], 0, []
+            # Bandwidth, ours and the peer's back to back, repeated: the ratio and the share of
+            # bandwidth are medians of these triples, so load that comes and goes on this shared
+            # machine hits both sides of each figure alike.
+            arr = _prepare(mdp)
+            nbytes = arr.bytes_per_sweep()
+            ours_t, peer_t, ratios, shares = [], [], [], []
             for _ in range(repeats):
-                t, nbytes = our_sweep_seconds(mdp, n, 1)
-                ours_t.append(t)
-                peer_t.append(peer_sweep_seconds(vi, max(2, n // 4), 1))
+                bw_now = bw_probe()
+                ours_t.append(our_sweep_seconds(arr, n))
+                peer_t.append(peer_sweep_seconds(vi, max(2, n // 5)))
+                ratios.append(peer_t[-1] / ours_t[-1])
+                shares.append(nbytes / ours_t[-1] / bw_now)
             ours, peer = statistics.median(ours_t), statistics.median(peer_t)
+            ratio, share = statistics.median(ratios), statistics.median(shares)
             peer_bytes = sum(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in P)
             peer_bytes += R.nbytes + 8 * S * (len(P) + 3)
             copies = [fresh(mdp) for _ in range(repeats)]
@@ -296,8 +341,8 @@ def main(argv: list[str] | None = None) -> None:
             ok = diff <= ANSWER_TOL and in_psi
             answers = how_checked + ("" if ok else f" MISMATCH (policy in psi: {in_psi})")
             print(
-                f"| {family} | {side} | {S} | {ours * 1e3:.3f} | {100 * nbytes / ours / bw:.0f}% "
-                f"| {peer * 1e3:.3f} | {100 * peer_bytes / peer / bw:.0f}% | {peer / ours:.1f}x "
+                f"| {family} | {side} | {S} | {ours * 1e3:.3f} | {100 * share:.0f}% "
+                f"| {peer * 1e3:.3f} | {100 * peer_bytes / peer / bw:.0f}% | {ratio:.1f}x "
                 f"| {res.sweeps} | {auto_s:.3f} | {jac_sweeps} | {fmt(jac_s, '.2f')} "
                 f"| {peer_sweeps_s} | {fmt(peer_total, '.2f')} | {fmt(shipped_s, '.2f')} "
                 f"| {diff:.1e} | {answers} |",
