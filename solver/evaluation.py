@@ -122,7 +122,7 @@ class Trajectory:
         return len(self.actions)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PolicySolution:
     """A solved policy on a grid; every dict is keyed by paper cell name ("C3"), or for firefighter
     grids by state ("C3:empty" / "C3:full").
@@ -207,8 +207,17 @@ def sample_trajectory(
     return Trajectory(cells, actions)
 
 
+# sorted action names of every subset of ACTIONS, indexed by its bit mask
+_SUBSETS: tuple[tuple[str, ...], ...] = tuple(
+    tuple(sorted(a for i, a in enumerate(ACTIONS) if code >> i & 1))
+    for code in range(1 << len(ACTIONS))
+)
+
+
 def _action_lists(mask: np.ndarray, keys: list[str]) -> dict[str, list[str]]:
-    return {k: sorted(ACTIONS[a] for a in np.flatnonzero(mask[i])) for i, k in enumerate(keys)}
+    """{key: sorted action names} of a bool (S, A) mask."""
+    codes = (mask.astype(np.int64) << np.arange(mask.shape[1])).sum(axis=1).tolist()
+    return {k: list(_SUBSETS[c]) for k, c in zip(keys, codes, strict=True)}
 
 
 def evaluate(model: GridModel, arrays: PolicyArrays, policy: str) -> PolicySolution:

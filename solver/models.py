@@ -29,7 +29,7 @@ MOVES: tuple[tuple[int, int], ...] = ((0, 1), (1, 0), (0, -1), (-1, 0))
 assert ACTIONS == ("up", "right", "down", "left")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class GridModel:
     """A grid's sparse MDP plus the maps between states and paper cell names.
 

@@ -235,7 +235,7 @@ def check_proper(
         )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PolicyArrays:
     """Everything a policy needs, as arrays.
 
