@@ -104,7 +104,7 @@ def _add_routers(app: FastAPI) -> None:
 def _add_middleware(app: FastAPI, settings: Settings) -> None:
     """Middleware, outermost last. The hardening engineer adds server/middleware.py here."""
     # ---- middleware (server/middleware.py) goes below this line ----
-    middleware.install(app, debug=settings.debug)
+    middleware.install(app, debug=settings.debug, serialize_writes=settings.is_sqlite)
 
 
 def create_app(settings: Settings) -> FastAPI:

@@ -46,6 +46,7 @@ class LiveServer:
         *,
         config: Path | None = None,
         extra_env: dict[str, str] | None = None,
+        workers: int = 1,
     ) -> None:
         self.data_dir = data_dir
         self.database_url = database_url or f"sqlite:///{data_dir / 'study.sqlite3'}"
@@ -53,6 +54,7 @@ class LiveServer:
         self.url = f"http://127.0.0.1:{self.port}"
         self.config = config or study_config()
         self.extra_env = extra_env or {}
+        self.workers = workers
         self.proc: subprocess.Popen[bytes] | None = None
         self.log_path = data_dir / "server.log"
         self.starts = 0
@@ -78,8 +80,15 @@ class LiveServer:
     def start(self, timeout: float = 120.0) -> None:
         assert self.proc is None
         log = open(self.log_path, "ab")  # noqa: SIM115 - owned by the child's lifetime
+        address = ["--host", "127.0.0.1", "--port", str(self.port)]
+        command = [sys.executable, "-m", "server", *address]
+        if self.workers > 1:
+            # `python -m server` runs one process; several workers need uvicorn's own CLI and a
+            # factory that builds the app from the environment in each worker.
+            command = [sys.executable, "-m", "uvicorn", "--factory", "benchmarks.load:app_from_env",
+                       "--workers", str(self.workers), *address]  # fmt: skip
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "server", "--host", "127.0.0.1", "--port", str(self.port)],
+            command,
             cwd=ROOT,
             env=self.env(),
             stdout=log,
