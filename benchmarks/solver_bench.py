@@ -256,7 +256,7 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     sides = args.sides or ([32, 100, 316] if args.quick else [32, 100, 316, 1000])
     repeats = 3 if args.quick else 5
-    peer_budget = 5.0 if args.quick else 90.0  # seconds the peer may take to converge from 0
+    peer_budget = 5.0 if args.quick else 200.0  # seconds the peer may take to converge from 0
     jacobi_budget = 3.0 if args.quick else 60.0
 
     warm, how = jit_warmup()
@@ -323,16 +323,22 @@ def main(argv: list[str] | None = None) -> None:
                 diff_j = float(np.max(np.abs(jac.V - res.V)))
             except NotConvergedError:
                 jac_s, jac_sweeps, diff_j = None, f"> {cap}", 0.0
-            peer_run, (V_peer, peer_sweeps, converged) = median_time(
-                lambda vi=vi, S=S: peer_loop(vi, np.zeros(S), 10**7, peer_budget), 1
-            )
+            # Same stopping rule, same synchronous sweeps: the peer needs exactly our Jacobi's sweep
+            # count, so a run that cannot fit the budget is not started.
+            needed = jac.sweeps if jac_s is not None else cap
+            if needed * peer <= peer_budget:
+                peer_run, (V_peer, peer_sweeps, converged) = median_time(
+                    lambda vi=vi, S=S: peer_loop(vi, np.zeros(S), 10**7, 2 * peer_budget), 1
+                )
+            else:
+                peer_sweeps, converged = needed, False
             if converged:
                 peer_total, peer_sweeps_s = peer_run, str(peer_sweeps)
                 how_checked = "equal"
             else:
                 # Too slow to finish here: start it from our answer, it must stop at once,
                 # unchanged.
-                peer_total, peer_sweeps_s = None, f"> {peer_sweeps}"
+                peer_total, peer_sweeps_s = None, f">= {peer_sweeps} (est.)"
                 V_peer, k, ok = peer_loop(vi, res.V.copy(), 50, np.inf)
                 how_checked = f"peer fixed point ({k} sweeps)" if ok else "PEER DID NOT ACCEPT"
             diff = max(float(np.max(np.abs(V_peer - res.V))), diff_j)
