@@ -205,6 +205,7 @@ async def human_pace(
     start = time.perf_counter() + 0.2
     end = start + duration_s
     hard_end = end + 10.0
+    last_ack = [end]
 
     async def run(p: Participant, k: int) -> None:
         rng = random.Random(seed * 100_003 + k)
@@ -231,13 +232,15 @@ async def human_pace(
             if status == 200:
                 result.acked += 1
                 result.latencies_ms.append((done - scheduled) * 1000)
+                last_ack[0] = max(last_ack[0], done)
             else:
                 result.errors += 1
             scheduled += rng.uniform(0.5, 1.5) / rate_hz
         await conn.close()
 
     await asyncio.gather(*(run(p, k) for k, p in enumerate(participants)))
-    result.elapsed_s = duration_s
+    # A server that falls behind acknowledges past the phase's end: rate over the real span.
+    result.elapsed_s = last_ack[0] - start
     return result
 
 
