@@ -148,7 +148,7 @@ class Participant:
 async def make_participants(base_url: str, n: int, prefix: str) -> list[Participant]:
     """Enter, consent and read the trials of `n` new participants, 8 at a time."""
     limits = httpx.Limits(max_connections=8)
-    async with httpx.AsyncClient(base_url=base_url, timeout=60, limits=limits) as client:
+    async with httpx.AsyncClient(base_url=base_url, timeout=300, limits=limits) as client:
         semaphore = asyncio.Semaphore(8)
 
         async def one(i: int) -> Participant:
@@ -172,6 +172,26 @@ async def make_participants(base_url: str, n: int, prefix: str) -> list[Particip
                 return Participant(token, steps)
 
         return list(await asyncio.gather(*(one(i) for i in range(n))))
+
+
+async def drain(base_url: str, timeout: float = 180.0) -> None:
+    """Wait until the server has worked off any backlog: a database request answers fast again.
+
+    An overloaded phase leaves requests queued in the server after the client gave up on them;
+    the next phase must not inherit them.
+    """
+    deadline = time.monotonic() + timeout
+    async with httpx.AsyncClient(base_url=base_url, timeout=timeout) as client:
+        while time.monotonic() < deadline:
+            t0 = time.perf_counter()
+            try:
+                await client.get("/", params={"participant": "load-drain-probe"})
+            except httpx.HTTPError:
+                pass
+            client.cookies.clear()
+            if time.perf_counter() - t0 < 0.25:
+                return
+            await asyncio.sleep(0.5)
 
 
 @dataclass
@@ -324,6 +344,7 @@ async def bench_once(
     for n in args.participants:
         people = await make_participants(base_url, n, f"{prefix}-h{n}")
         human[n] = await human_pace(port, people, args.rate, args.duration, seed=run_index)
+        await drain(base_url)
     ramp: dict[int, Result] = {}
     baseline: dict[int, Result] = {}
     probe = (await make_participants(base_url, 1, f"{prefix}-probe"))[0]
@@ -334,6 +355,7 @@ async def bench_once(
         need = c + int(2500 * (args.ramp_duration + 1) / steps_each) + 1
         pool = await make_participants(base_url, need, f"{prefix}-r{c}")
         ramp[c] = await closed_loop(port, c, args.ramp_duration, pool, seed=run_index)
+        await drain(base_url)
     return BackendRun(human, ramp, baseline)
 
 
