@@ -61,7 +61,7 @@ def q_table(succ, prob, reward, terminal, gamma, V):  # pragma: no cover - compi
 
 @njit(inline="always")
 def _jacobi_sweep_body(
-    offset, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, A, K
+    offset, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, A, K, det
 ):  # pragma: no cover - compiled
     S = offset.shape[0]
     residual = 0.0
@@ -73,7 +73,7 @@ def _jacobi_sweep_body(
             for a in range(A):
                 acc = 0.0
                 for k in range(K):
-                    acc += ptab[pcode[s, a, k]] * V[s + offset[s, a, k]]
+                    acc += (1.0 if det else ptab[pcode[s, a, k]]) * V[s + offset[s, a, k]]
                 best = max(best, rtab[rcode[s, a]] + gamma * acc)
             V_out[s] = best
         d = abs(V_out[s] - V[s])
@@ -91,15 +91,25 @@ def jacobi_sweep(
     A, K = offset.shape[1], offset.shape[2]
     # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
     if A == 4 and K == 2:
-        return _jacobi_sweep_body(offset, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, 4, 2)
+        return _jacobi_sweep_body(
+            offset, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, 4, 2, False
+        )
     if A == 4 and K == 1:
-        return _jacobi_sweep_body(offset, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, 4, 1)
-    return _jacobi_sweep_body(offset, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, A, K)
+        if ptab.size == 1 and ptab[0] == 1.0:  # deterministic: no probability reads
+            return _jacobi_sweep_body(
+                offset, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, 4, 1, True
+            )
+        return _jacobi_sweep_body(
+            offset, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, 4, 1, False
+        )
+    return _jacobi_sweep_body(
+        offset, pcode, ptab, rcode, rtab, terminal, gamma, V, V_out, A, K, False
+    )
 
 
 @njit(inline="always")
 def _jacobi_policy_sweep_body(
-    offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, A, K
+    offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, A, K, det
 ):  # pragma: no cover - compiled
     S = offset.shape[0]
     residual = 0.0
@@ -113,7 +123,7 @@ def _jacobi_policy_sweep_body(
                 if w != 0.0:
                     acc = 0.0
                     for k in range(K):
-                        acc += ptab[pcode[s, a, k]] * V[s + offset[s, a, k]]
+                        acc += (1.0 if det else ptab[pcode[s, a, k]]) * V[s + offset[s, a, k]]
                     v += w * (rtab[rcode[s, a]] + gamma * acc)
             V_out[s] = v
         d = abs(V_out[s] - V[s])
@@ -131,20 +141,24 @@ def jacobi_policy_sweep(
     # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
     if A == 4 and K == 2:
         return _jacobi_policy_sweep_body(
-            offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, 4, 2
+            offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, 4, 2, False
         )
     if A == 4 and K == 1:
+        if ptab.size == 1 and ptab[0] == 1.0:  # deterministic: no probability reads
+            return _jacobi_policy_sweep_body(
+                offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, 4, 1, True
+            )
         return _jacobi_policy_sweep_body(
-            offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, 4, 1
+            offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, 4, 1, False
         )
     return _jacobi_policy_sweep_body(
-        offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, A, K
+        offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, V_out, A, K, False
     )
 
 
 @njit(inline="always")
 def _gauss_seidel_sweep_body(
-    offset, pcode, ptab, rcode, rtab, terminal, gamma, V, A, K
+    offset, pcode, ptab, rcode, rtab, terminal, gamma, V, A, K, det
 ):  # pragma: no cover - compiled
     S = offset.shape[0]
     residual = 0.0
@@ -156,7 +170,7 @@ def _gauss_seidel_sweep_body(
             for a in range(A):
                 acc = 0.0
                 for k in range(K):
-                    acc += ptab[pcode[s, a, k]] * V[s + offset[s, a, k]]
+                    acc += (1.0 if det else ptab[pcode[s, a, k]]) * V[s + offset[s, a, k]]
                 new = max(new, rtab[rcode[s, a]] + gamma * acc)
         d = abs(new - V[s])
         if d > residual or d != d:
@@ -173,15 +187,25 @@ def gauss_seidel_sweep(
     A, K = offset.shape[1], offset.shape[2]
     # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
     if A == 4 and K == 2:
-        return _gauss_seidel_sweep_body(offset, pcode, ptab, rcode, rtab, terminal, gamma, V, 4, 2)
+        return _gauss_seidel_sweep_body(
+            offset, pcode, ptab, rcode, rtab, terminal, gamma, V, 4, 2, False
+        )
     if A == 4 and K == 1:
-        return _gauss_seidel_sweep_body(offset, pcode, ptab, rcode, rtab, terminal, gamma, V, 4, 1)
-    return _gauss_seidel_sweep_body(offset, pcode, ptab, rcode, rtab, terminal, gamma, V, A, K)
+        if ptab.size == 1 and ptab[0] == 1.0:  # deterministic: no probability reads
+            return _gauss_seidel_sweep_body(
+                offset, pcode, ptab, rcode, rtab, terminal, gamma, V, 4, 1, True
+            )
+        return _gauss_seidel_sweep_body(
+            offset, pcode, ptab, rcode, rtab, terminal, gamma, V, 4, 1, False
+        )
+    return _gauss_seidel_sweep_body(
+        offset, pcode, ptab, rcode, rtab, terminal, gamma, V, A, K, False
+    )
 
 
 @njit(inline="always")
 def _gauss_seidel_policy_sweep_body(
-    offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, A, K
+    offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, A, K, det
 ):  # pragma: no cover - compiled
     S = offset.shape[0]
     residual = 0.0
@@ -193,7 +217,7 @@ def _gauss_seidel_policy_sweep_body(
                 if w != 0.0:
                     acc = 0.0
                     for k in range(K):
-                        acc += ptab[pcode[s, a, k]] * V[s + offset[s, a, k]]
+                        acc += (1.0 if det else ptab[pcode[s, a, k]]) * V[s + offset[s, a, k]]
                     new += w * (rtab[rcode[s, a]] + gamma * acc)
         d = abs(new - V[s])
         if d > residual or d != d:
@@ -211,14 +235,18 @@ def gauss_seidel_policy_sweep(
     # Constant A and K let LLVM unroll the inner loops: about 2x per sweep on the mazes.
     if A == 4 and K == 2:
         return _gauss_seidel_policy_sweep_body(
-            offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, 4, 2
+            offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, 4, 2, False
         )
     if A == 4 and K == 1:
+        if ptab.size == 1 and ptab[0] == 1.0:  # deterministic: no probability reads
+            return _gauss_seidel_policy_sweep_body(
+                offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, 4, 1, True
+            )
         return _gauss_seidel_policy_sweep_body(
-            offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, 4, 1
+            offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, 4, 1, False
         )
     return _gauss_seidel_policy_sweep_body(
-        offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, A, K
+        offset, pcode, ptab, rcode, rtab, terminal, gamma, policy, V, A, K, False
     )
 
 

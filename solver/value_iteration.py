@@ -59,13 +59,9 @@ class _Arrays:
     def bytes_per_sweep(self) -> int:
         """Bytes one sweep reads from the model and V, plus the V it writes."""
         S = self.terminal.size
-        return int(
-            self.offset.nbytes
-            + self.pcode.nbytes
-            + self.rcode.nbytes
-            + self.terminal.nbytes
-            + 16 * S
-        )
+        deterministic = self.offset.shape[2] == 1 and self.ptab.size == 1 and self.ptab[0] == 1.0
+        model = self.offset.nbytes + self.rcode.nbytes + self.terminal.nbytes
+        return int(model + (0 if deterministic else self.pcode.nbytes) + 16 * S)
 
 
 def _terminal_mask(mdp: SparseMDP) -> np.ndarray:

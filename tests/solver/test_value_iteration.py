@@ -263,3 +263,20 @@ def test_remembered_sweep_order_changes_speed_not_answers() -> None:
     np.testing.assert_allclose(
         policy_evaluation(other, policy, eta=ETA), linear_solve(fresh, policy), atol=TOL
     )
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_deterministic_four_action_mdp_matches_reference(method: str) -> None:
+    # K = 1 with every probability 1 takes the kernels' no-probability-read path.
+    mdp = random_mdp(13, S=60, A=4, K=1, gamma=0.95)
+    assert np.all(mdp.prob == 1.0)
+    ref = _numpy_value_iteration(mdp, eta=ETA)
+    got = value_iteration(mdp, eta=ETA, method=method)
+    np.testing.assert_allclose(got.V, ref.V, atol=TOL, rtol=0)
+    np.testing.assert_allclose(got.Q, ref.Q, atol=TOL, rtol=0)
+    policy = np.full((60, 4), 0.25)
+    np.testing.assert_allclose(
+        policy_evaluation(mdp, policy, eta=ETA, method=method),
+        linear_solve(mdp, policy),
+        atol=TOL,
+    )
