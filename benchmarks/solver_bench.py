@@ -173,8 +173,7 @@ def pipeline(mdp: SparseMDP) -> dict[str, float]:
     t = time.perf_counter()
     psi = psi_sets(obs.Q, obs.V)
     mdp_s = uniform(psi)
-    # R_pred(s, a, s') = pred(a | s) - 1, with the observer predicting uniformly over psi; 0 in
-    # terminals
+    # R_pred(s, a, s') = pred(a | s) - 1, the observer predicting uniformly over psi; 0 in terminals
     r_pred = np.repeat((mdp_s - 1.0)[:, :, None], mdp.succ.shape[2], axis=2)
     r_pred[mdp.terminal] = 0.0
     pomdp = mdp.with_reward(r_pred, gamma=1.0)
@@ -336,8 +335,7 @@ def main(argv: list[str] | None = None) -> None:
                 peer_total, peer_sweeps_s = peer_run, str(peer_sweeps)
                 how_checked = "equal"
             else:
-                # Too slow to finish here: start it from our answer, it must stop at once,
-                # unchanged.
+                # Too slow to finish here: started from our answer, it must stop at once.
                 peer_total, peer_sweeps_s = None, f">= {peer_sweeps} (est.)"
                 V_peer, k, ok = peer_loop(vi, res.V.copy(), 50, np.inf)
                 how_checked = f"peer fixed point ({k} sweeps)" if ok else "PEER DID NOT ACCEPT"

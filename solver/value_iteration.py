@@ -184,12 +184,10 @@ def _jacobi_optimal(
 
 
 # Sweep orders remembered per dynamics (the succ and prob array objects), from the first solve on
-# them:
-# the pOAMDP and every policy evaluation reuse the task MDP's arrays (SparseMDP.with_reward), and
-# the
-# task's value order suits them far better than their own (their zero-cost moves leave ties): on a
-# 30%-wall 1000 x 1000 maze the pOAMDP needs ~13 sweeps instead of ~200. Any order gives the same
-# fixed point, so this changes speed only; identity is checked through weak references.
+# them. The pOAMDP and every policy evaluation reuse the task MDP's arrays (SparseMDP.with_reward),
+# and the task's value order suits them far better than their own (their zero-cost moves leave
+# ties): on a 30%-wall 1000 x 1000 maze the pOAMDP needs 24 sweeps instead of ~290. Any order has
+# the same fixed point, so this changes speed only; identity is checked through weak references.
 _ORDER_MEMO: dict[tuple[int, int], tuple[weakref.ref, weakref.ref, np.ndarray]] = {}
 _ORDER_MEMO_SIZE = 8
 
@@ -217,11 +215,10 @@ def _remember_order(mdp: SparseMDP, order: np.ndarray) -> None:
 
 
 # Sweeps after which Gauss-Seidel re-sorts states by decreasing current value (first solve only).
-# Each backup reads its
-# successors, and successors of a state on a good path are worth more than it (every move costs), so
-# high values first is close to a topological order of the optimal (or evaluated) policy; BFS hop
-# distance is not, once slips make longer paths faster. 30%-wall mazes at 1000 x 1000: 198 -> ~21
-# sweeps.
+# Each backup reads its successors, and the successors of a state on a good path are worth more
+# than it (every move costs), so high values first is close to a topological order of the optimal
+# policy; BFS hop distance is not, once slips make longer paths faster. 30%-wall mazes at
+# 1000 x 1000: 198 -> 21 sweeps.
 _REORDER_AFTER = (1, 10)
 
 
@@ -305,8 +302,7 @@ def policy_evaluation(
         raise _not_converged("policy evaluation", max_sweeps, residual, eta, arr.gamma)
     # Without a remembered order: distance to a terminal along the policy's own moves, a topological
     # order for a deterministic proper policy (one sweep is then exact). Re-sorting by value, which
-    # helps
-    # the optimality sweeps, slows these down (zero-cost moves tie), so it is not done here.
+    # helps the optimality sweeps, slows these down (zero-cost moves tie), so it is not done here.
     order = _remembered_order(mdp)
     if order is None:
         order = kernels.reverse_bfs_order(arr.offset, arr.pcode, arr.ptab, pi > 0.0, arr.terminal)

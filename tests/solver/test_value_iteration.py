@@ -19,9 +19,8 @@ from solver.value_iteration import (
 )
 
 ETA = 1e-12
-# A residual below eta bounds the error by eta * (expected steps to a terminal) or eta / (1 -
-# gamma);
-# on these small MDPs that stays far below 1e-7.
+# A residual below eta bounds the error by eta * (expected steps to a terminal), or by
+# eta / (1 - gamma); on these small MDPs that stays far below 1e-7.
 TOL = 1e-7
 
 
