@@ -72,6 +72,7 @@ export function drawMaze(root, { layout, robotColor, phase, block, maze, mazePos
   });
   const robot = element("div", { className: "robot", testid: "robot", attrs: { "aria-hidden": "true" } });
   root.appendChild(grid);
+  root.appendChild(mazeCaption(layout));
 
   return {
     element: grid,
@@ -96,6 +97,16 @@ export function drawMaze(root, { layout, robotColor, phase, block, maze, mazePos
       grid.dataset.done = "true";
     },
   };
+}
+
+// The reminder under every maze: what to do, and what the colored cells mean.
+function mazeCaption(layout) {
+  const items = [element("span", { text: "Where will the robot move next? Press an arrow key." })];
+  items.push(element("span", { className: "legend legend-goal", text: "goal" }));
+  if (layout.some((row) => row.includes("~"))) {
+    items.push(element("span", { className: "legend legend-slippery", text: "slippery: the robot may slide two cells" }));
+  }
+  return element("p", { className: "maze-caption" }, items);
 }
 
 export function setProgress(bar, fraction) {
