@@ -12,11 +12,13 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import uuid
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import httpx
 
@@ -24,6 +26,39 @@ ROOT = Path(__file__).resolve().parents[2]
 ADMIN_TOKEN = "fault-test-admin-token-0123456789abcdef"
 ADMIN_PASSWORD = "fault-test-admin-password-0123456789"
 SHORT_CONFIG = ROOT / "study_configs" / "short.toml"
+
+
+T = TypeVar("T")
+
+
+def in_thread(fn: Callable[[], T], timeout: float = 1800.0) -> T:
+    """fn() in a fresh thread (no event loop registered there: see run_async), its result."""
+    outcome: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            outcome["value"] = fn()
+        except BaseException as exc:  # re-raised in the caller's thread
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=target, name="in_thread", daemon=True)
+    thread.start()
+    thread.join(timeout)
+    if thread.is_alive():
+        raise TimeoutError(f"in_thread: not done after {timeout} s")
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome["value"]  # type: ignore[no-any-return]
+
+
+def run_async(main: Callable[[], Coroutine[Any, Any, T]], timeout: float = 1800.0) -> T:
+    """asyncio.run(main()) in a thread of its own.
+
+    Playwright's sync API (the browser tests' session fixtures) leaves an event loop registered
+    as running in the main thread, where asyncio.run() then refuses to start; a fresh thread has
+    no loop. The coroutine is created inside that thread, so nothing is left unawaited.
+    """
+    return in_thread(lambda: asyncio.run(main()), timeout)
 
 
 def free_port() -> int:

@@ -93,7 +93,7 @@ def test_sigkill_restarts_lose_and_duplicate_nothing(tmp_path: Path) -> None:
         await kill_task
 
     try:
-        asyncio.run(run())
+        harness.run_async(run)
     finally:
         server.stop()
 

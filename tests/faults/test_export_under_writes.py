@@ -78,7 +78,7 @@ def test_export_during_writes_is_a_snapshot(tmp_path: Path) -> None:
             await asyncio.gather(*writers)
 
     with harness.LiveServer(tmp_path) as server:
-        asyncio.run(run(server))
+        harness.run_async(lambda: run(server))
         final = db_rows(server.sqlite_path)
 
     id_of = {client_id: row_id for row_id, client_id in final}

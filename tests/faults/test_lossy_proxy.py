@@ -126,7 +126,7 @@ def test_dropped_acknowledgements_store_each_response_once(tmp_path: Path) -> No
         return proxy
 
     with harness.LiveServer(tmp_path) as server:
-        proxy = asyncio.run(run(server))
+        proxy = harness.run_async(lambda: run(server))
 
     conn = sqlite3.connect(server.sqlite_path)
     rows = conn.execute("SELECT client_id, trajectory_id, step FROM predictions").fetchall()

@@ -10,6 +10,7 @@ from fastapi import FastAPI, HTTPException, Request
 from pydantic import BaseModel
 
 from server import middleware
+from tests.faults.harness import run_async
 
 REQUIRED_CSP = [
     "default-src 'self'",
@@ -54,7 +55,7 @@ def call(app: FastAPI, method: str, path: str, **kwargs: Any) -> httpx.Response:
         async with httpx.AsyncClient(transport=transport, base_url="http://testserver") as client:
             return await client.request(method, path, **kwargs)
 
-    return asyncio.run(go())
+    return run_async(go)
 
 
 def assert_security_headers(headers: object) -> None:
@@ -160,5 +161,5 @@ def test_write_gate_lets_one_request_in_at_a_time() -> None:
             await asyncio.gather(*statics)
             return [r.status_code for r in responses]
 
-    assert asyncio.run(go()) == [200] * 10
+    assert run_async(go) == [200] * 10
     assert peak > 1  # the static requests were not gated

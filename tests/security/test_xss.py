@@ -143,43 +143,47 @@ def test_payloads_never_execute_in_admin_pages(
     errors: list[str] = []
     visited: list[str] = []
 
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=chromium_path, args=chromium_args)
-        try:
-            page = browser.new_context().new_page()
-            page.on("dialog", lambda d: (dialogs.append(d.message), d.dismiss()))
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            page.on(
-                "console",
-                lambda m: (
-                    csp_violations.append(m.text) if "Content Security Policy" in m.text else None
-                ),
-            )
-            page.goto(live.url + "/admin/login")
-            page.fill("input[name=password]", harness.ADMIN_PASSWORD)
-            page.click("button[type=submit]")
-            page.wait_for_url(live.url + "/admin")
+    def browse() -> None:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium_path, args=chromium_args)
+            try:
+                page = browser.new_context().new_page()
+                page.on("dialog", lambda d: (dialogs.append(d.message), d.dismiss()))
+                page.on("pageerror", lambda e: errors.append(str(e)))
+                page.on(
+                    "console",
+                    lambda m: (
+                        csp_violations.append(m.text) if "Security Policy" in m.text else None
+                    ),
+                )
+                page.goto(live.url + "/admin/login")
+                page.fill("input[name=password]", harness.ADMIN_PASSWORD)
+                page.click("button[type=submit]")
+                page.wait_for_url(live.url + "/admin")
 
-            queue = ["/admin", "/admin/analysis"]
-            while queue and len(visited) < 25:
-                path = queue.pop(0)
-                if path in visited:
-                    continue
-                visited.append(path)
-                page.goto(live.url + path)
-                page.wait_for_load_state("networkidle")
-                page.wait_for_timeout(2500)  # the dashboard polls; let it redraw with the data
-                injected = page.locator(f".{MARK}, [onerror], [onload]").count()
-                assert injected == 0, f"{path}: a payload became markup"
-                html = page.content()
-                assert MARK in html or path != "/admin", "the seeded data is not on the dashboard"
-                for href in page.eval_on_selector_all(
-                    "a[href^='/admin']", "els => els.map(e => e.getAttribute('href'))"
-                ):
-                    if href and "logout" not in href and href.split("#")[0] not in visited:
-                        queue.append(href.split("#")[0])
-        finally:
-            browser.close()
+                queue = ["/admin", "/admin/analysis"]
+                while queue and len(visited) < 25:
+                    path = queue.pop(0)
+                    if path in visited:
+                        continue
+                    visited.append(path)
+                    page.goto(live.url + path)
+                    page.wait_for_load_state("networkidle")
+                    page.wait_for_timeout(2500)  # the dashboard polls; let it redraw with the data
+                    injected = page.locator(f".{MARK}, [onerror], [onload]").count()
+                    assert injected == 0, f"{path}: a payload became markup"
+                    html = page.content()
+                    assert MARK in html or path != "/admin", "seeded data not on the dashboard"
+                    for href in page.eval_on_selector_all(
+                        "a[href^='/admin']", "els => els.map(e => e.getAttribute('href'))"
+                    ):
+                        if href and "logout" not in href and href.split("#")[0] not in visited:
+                            queue.append(href.split("#")[0])
+            finally:
+                browser.close()
+
+    # Playwright's sync API refuses a thread where an event loop runs (other tests' fixtures).
+    harness.in_thread(browse)
 
     assert "/admin" in visited and "/admin/analysis" in visited
     # The exports carry the payloads verbatim: never as a type a browser would render as HTML.
