@@ -23,6 +23,7 @@ from server.routes import admin, admin_api, pages, participant
 from server.runtime import build_runtime, solve_all
 from server.settings import Settings
 from server.study_config import LoadedConfig, load_config
+from server.writer import Writer
 
 log = logging.getLogger(__name__)
 
@@ -114,9 +115,11 @@ def create_app(settings: Settings) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await run_in_threadpool(_startup, app, settings, loaded)
+        app.state.writer.start()
         try:
             yield
         finally:
+            await run_in_threadpool(app.state.writer.stop)
             app.state.engine.dispose()
 
     app = FastAPI(title=loaded.config.study.title, lifespan=lifespan, **docs_kwargs(settings.debug))
@@ -128,6 +131,8 @@ def create_app(settings: Settings) -> FastAPI:
     app.state.engine = engine
     app.state.sessionmaker = write_sessions
     app.state.read_sessionmaker = read_sessions
+    app.state.writer = Writer(engine)  # POST /api/predictions: group commit (server/writer.py)
+    app.state.hot_cache = store.HotPathCache()
     app.state.loaded_config = loaded
     app.state.templates = Jinja2Templates(directory=str(settings.templates_dir))
     app.state.asset_version = asset_version(settings.static_dir)

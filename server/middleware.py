@@ -166,9 +166,13 @@ class WriteGateMiddleware:
     /healthz and admin reads (exports run on read sessions) pass freely.
     """
 
-    def __init__(self, app: ASGIApp, *, concurrency: int = 1) -> None:
+    def __init__(
+        self, app: ASGIApp, *, concurrency: int = 1, bypass: tuple[tuple[str, str], ...] = ()
+    ) -> None:
         self.app = app
         self.concurrency = concurrency
+        # (method, path) pairs whose database work is serialised elsewhere (server/writer.py).
+        self.bypass = bypass
         # One semaphore per event loop: uvicorn runs one, but tests may drive an app from several.
         self._gates: dict[asyncio.AbstractEventLoop, asyncio.Semaphore] = {}
 
@@ -180,7 +184,11 @@ class WriteGateMiddleware:
         return scope.get("method") in ("GET", "HEAD") and path.startswith(("/admin", "/api/admin"))
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or self.exempt(scope):
+        if (
+            scope["type"] != "http"
+            or self.exempt(scope)
+            or (scope.get("method"), scope.get("path")) in self.bypass
+        ):
             await self.app(scope, receive, send)
             return
         loop = asyncio.get_running_loop()
@@ -223,7 +231,8 @@ def install(
     refused by the body limit never queues.
     """
     if serialize_writes:
-        app.add_middleware(WriteGateMiddleware)
+        # Predictions go through the group-commit writer, which is a single writer already.
+        app.add_middleware(WriteGateMiddleware, bypass=(("POST", "/api/predictions"),))
     app.add_middleware(BodyLimitMiddleware, max_bytes=max_body_bytes)
     app.add_middleware(SecurityHeadersMiddleware, debug=debug)
     app.include_router(ops_router)

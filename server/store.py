@@ -1,10 +1,11 @@
 """Every participant-side SQL statement. Routes call these; nothing else does.
 
-Writes are one transaction per request. Idempotency: a stored row with the same client_id and the
-same payload hash is answered with its original acknowledgement; any other row under the same
-client_id or natural key is a conflict (409, the refused payload kept in submission_conflicts). The
-UNIQUE constraints are the final guard: an IntegrityError from a concurrent retry is resolved by
-looking again, after a rollback, exactly as for a duplicate.
+Writes are one transaction per request, except predictions: those are operations that
+server/writer.py commits in batches (group commit), each inside its own savepoint. Idempotency: a
+stored row with the same client_id and the same payload hash is answered with its original
+acknowledgement; any other row under the same client_id or natural key is a conflict (409, the
+refused payload kept in submission_conflicts). The UNIQUE constraints are the final guard: an
+IntegrityError from a concurrent retry is resolved by looking again, exactly as for a duplicate.
 """
 
 from __future__ import annotations
@@ -13,13 +14,14 @@ import hashlib
 import json
 import logging
 import secrets
+import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import func, select, text
+from sqlalchemy import Connection, Table, func, insert, select, text, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, joinedload
 
@@ -466,12 +468,12 @@ def session_state(db: Session, runtime: StudyRuntime, sess: StudySession) -> dic
 # ---- writes ------------------------------------------------------------------------------------
 
 
-def _check_writable(sess: StudySession) -> None:
+def _check_writable(sess: StudySession | HotSession) -> None:
     if sess.status == "withdrawn":
         raise Forbidden("this session was withdrawn; nothing more is recorded")
 
 
-def _check_open(sess: StudySession, what: str) -> None:
+def _check_open(sess: StudySession | HotSession, what: str) -> None:
     """New rows (not retries of stored ones) need consent and an unfinished session."""
     if sess.consented_at is None:
         raise Conflict(f"consent is not recorded yet; {what} refused")
@@ -581,76 +583,202 @@ def record_consent(db: Session, sess: StudySession) -> dict[str, str]:
     return {"consented_at": iso(sess.consented_at)}
 
 
-def record_prediction(
-    db: Session, runtime: StudyRuntime, sess: StudySession, body: PredictionIn
-) -> Ack:
-    _check_writable(sess)
-    payload = body.model_dump(mode="json")
-    payload["client_id"] = client_id = body.client_id.lower()
-    traj = db.scalars(
-        select(Trajectory).where(
-            Trajectory.session_id == sess.id,
-            Trajectory.block == body.block,
-            Trajectory.maze_position == body.maze_position,
+# ---- the prediction hot path (run by server/writer.py, one batch per transaction) ---------------
+
+# last_seen_at only feeds "abandoned" (minutes) and the admin's lists: 10 s of grain is plenty, and
+# it spares one UPDATE per prediction.
+TOUCH_EVERY_S = 10.0
+
+_sessions = cast(Table, StudySession.__table__)
+_participants = cast(Table, Participant.__table__)
+_trajectories_t = cast(Table, Trajectory.__table__)
+_predictions = cast(Table, Prediction.__table__)
+_conflicts = cast(Table, SubmissionConflict.__table__)
+
+
+class Unauthorized(StoreError):
+    status_code = 401
+
+
+@dataclass(frozen=True)
+class HotSession:
+    """The columns of a session the prediction path reads (looked up anew in every operation)."""
+
+    id: int
+    public_id: str
+    status: str
+    consented_at: datetime | None
+
+
+@dataclass(frozen=True)
+class CachedTrajectory:
+    id: int
+    cells: tuple[str, ...]
+    actions: tuple[str, ...]
+
+
+class HotPathCache:
+    """What the prediction path keeps in memory. Used by the writer thread only (no lock).
+
+    Trajectories never change once created, so they are cached; keys use the session's public
+    uuid, never its integer id, which SQLite may hand out again after a deletion. Sessions
+    themselves are not cached: a withdrawal or a completion must count from the next request.
+    """
+
+    MAX_TRAJECTORIES = 200_000
+
+    def __init__(self) -> None:
+        self.trajectories: dict[tuple[str, int, int], CachedTrajectory] = {}
+        self.touched: dict[str, float] = {}  # session public id -> monotonic time of last touch
+
+
+def _hot_session(conn: Connection, runtime: StudyRuntime, token: str) -> HotSession:
+    s, p = _sessions.c, _participants.c
+    row = conn.execute(
+        select(s.id, s.public_id, s.status, s.consented_at)
+        .join(_participants, p.id == s.participant_id)
+        .where(s.token_hash == hash_token(token), p.study_id == runtime.study_id)
+    ).first()
+    if row is None:
+        raise Unauthorized("no valid study session: open the study link again")
+    return HotSession(row.id, row.public_id, row.status, row.consented_at)
+
+
+def _hot_trajectory(
+    conn: Connection, cache: HotPathCache, sess: HotSession, body: PredictionIn
+) -> CachedTrajectory:
+    key = (sess.public_id, body.block, body.maze_position)
+    traj = cache.trajectories.get(key)
+    if traj is not None:
+        return traj
+    t = _trajectories_t.c
+    row = conn.execute(
+        select(t.id, t.cells, t.actions).where(
+            t.session_id == sess.id, t.block == body.block, t.maze_position == body.maze_position
         )
-    ).one_or_none()
-    if traj is None:
-        if not db.scalar(
-            select(Trajectory.id)
-            .where(Trajectory.session_id == sess.id, Trajectory.block == body.block)
-            .limit(1)
+    ).first()
+    if row is None:
+        if not conn.scalar(
+            select(t.id).where(t.session_id == sess.id, t.block == body.block).limit(1)
         ):
             raise FieldError("block", f"block {body.block} is not a block of this session")
         raise FieldError(
             "maze_position", f"block {body.block} has no maze at position {body.maze_position}"
         )
-    n_steps = len(traj.actions)
-    if body.step >= n_steps:
-        raise FieldError(
-            "step", f"step {body.step} is outside this trajectory (steps 0..{n_steps - 1})"
-        )
-    natural_key = f"block={body.block} maze_position={body.maze_position} step={body.step}"
+    if len(cache.trajectories) >= cache.MAX_TRAJECTORIES:
+        cache.trajectories.clear()
+    traj = cache.trajectories[key] = CachedTrajectory(row.id, tuple(row.cells), tuple(row.actions))
+    return traj
 
-    def insert(now: datetime) -> None:
-        robot_action = traj.actions[body.step]
-        db.add(
-            Prediction(
-                client_id=client_id,
+
+def _hot_touch(conn: Connection, cache: HotPathCache, sess: HotSession, now: datetime) -> None:
+    # If the batch then fails to commit, this touch is lost: the next one lands TOUCH_EVERY_S later.
+    clock = time.monotonic()
+    if clock - cache.touched.get(sess.public_id, -TOUCH_EVERY_S) < TOUCH_EVERY_S:
+        return
+    conn.execute(update(_sessions).where(_sessions.c.id == sess.id).values(last_seen_at=now))
+    cache.touched[sess.public_id] = clock
+
+
+def prediction_op(
+    runtime: StudyRuntime, cache: HotPathCache, token: str, body: PredictionIn
+) -> Callable[[Connection], Ack | Conflict]:
+    """POST /api/predictions as a writer operation: Ack, or a Conflict to answer with (its
+    submission_conflicts row is written, so it is returned, not raised: raising would roll it back).
+    401/403/422 and the 409 of a closed session are raised (nothing to keep)."""
+    payload = body.model_dump(mode="json")
+    payload["client_id"] = client_id = body.client_id.lower()
+    h = payload_hash(payload)
+    natural_key = f"block={body.block} maze_position={body.maze_position} step={body.step}"
+    p = _predictions.c
+
+    def conflict(conn: Connection, sess: HotSession, message: str, now: datetime) -> Conflict:
+        conn.execute(
+            insert(_conflicts).values(
                 session_id=sess.id,
-                trajectory_id=traj.id,
-                step=body.step,
-                cell=traj.cells[body.step],
-                predicted_action=body.key,
-                robot_action=robot_action,
-                correct=body.key == robot_action,
-                rt_ms=body.rt_ms,
-                onset_ts=body.onset_ts,
-                key_ts=body.key_ts,
-                time_origin=body.time_origin,
-                early_presses=body.early_presses,
-                payload_hash=payload_hash(payload),
+                endpoint="predictions",
+                natural_key=natural_key,
+                client_id=client_id,
+                payload=json.dumps(payload, sort_keys=True),
                 received_at=now,
             )
         )
+        log.warning("409 predictions %s (session %s): %s", natural_key, sess.public_id, message)
+        return Conflict(message)
 
-    return _idempotent(
-        db,
-        sess,
-        endpoint="predictions",
-        natural_key=natural_key,
-        payload=payload,
-        by_client_id=lambda: db.scalars(
-            select(Prediction).where(Prediction.client_id == client_id)
-        ).one_or_none(),
-        by_natural_key=lambda: db.scalars(
-            select(Prediction).where(
-                Prediction.trajectory_id == traj.id, Prediction.step == body.step
+    def existing(
+        conn: Connection, sess: HotSession, traj: CachedTrajectory, now: datetime
+    ) -> Ack | Conflict | None:
+        columns = (p.client_id, p.session_id, p.payload_hash, p.received_at)
+        row = conn.execute(select(*columns).where(p.client_id == client_id)).first()
+        if row is None:
+            # Under READ COMMITTED a concurrent retry can commit between the two lookups, so the
+            # row found by natural key may be this very submission: compare its client_id too.
+            row = conn.execute(
+                select(*columns).where(p.trajectory_id == traj.id, p.step == body.step)
+            ).first()
+            if row is not None and row.client_id != client_id:
+                return conflict(
+                    conn, sess, f"another response is already stored for {natural_key}", now
+                )
+        if row is None:
+            return None
+        if row.session_id == sess.id and row.payload_hash == h:
+            return Ack(row.client_id, iso(row.received_at))
+        return conflict(conn, sess, "this client_id is already stored with another payload", now)
+
+    def op(conn: Connection) -> Ack | Conflict:
+        sess = _hot_session(conn, runtime, token)
+        _check_writable(sess)
+        traj = _hot_trajectory(conn, cache, sess, body)
+        n_steps = len(traj.actions)
+        if body.step >= n_steps:
+            raise FieldError(
+                "step", f"step {body.step} is outside this trajectory (steps 0..{n_steps - 1})"
             )
-        ).one_or_none(),
-        stored_hash=lambda row: row.payload_hash,
-        check_new=lambda: _check_open(sess, "prediction"),
-        insert=insert,
-    )
+        now = utcnow()
+        result: Ack | Conflict | None
+        if sess.consented_at is None or sess.status != "in_progress":
+            # Closed to new rows, but a retry of a stored one still gets its acknowledgement.
+            result = existing(conn, sess, traj, now)
+            if result is None:
+                _check_open(sess, "prediction")
+        else:
+            # Insert first: a duplicate is the rare case, so look for one only when the UNIQUE
+            # constraints refuse the row. The inner savepoint keeps the transaction usable after
+            # the IntegrityError (PostgreSQL aborts it otherwise).
+            robot_action = traj.actions[body.step]
+            try:
+                with conn.begin_nested():
+                    conn.execute(
+                        insert(_predictions).values(
+                            client_id=client_id,
+                            session_id=sess.id,
+                            trajectory_id=traj.id,
+                            step=body.step,
+                            cell=traj.cells[body.step],
+                            predicted_action=body.key,
+                            robot_action=robot_action,
+                            correct=body.key == robot_action,
+                            rt_ms=body.rt_ms,
+                            onset_ts=body.onset_ts,
+                            key_ts=body.key_ts,
+                            time_origin=body.time_origin,
+                            early_presses=body.early_presses,
+                            payload_hash=h,
+                            received_at=now,
+                        )
+                    )
+                result = Ack(client_id, iso(now))
+            except IntegrityError:
+                result = existing(conn, sess, traj, now)
+                if result is None:
+                    raise
+        assert result is not None
+        _hot_touch(conn, cache, sess, now)
+        return result
+
+    return op
 
 
 def _event_payload(row: PageEvent) -> dict[str, Any]:

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 
 from server import store
-from server.deps import ParticipantDep, RuntimeDep, SessionDep
+from server.deps import COOKIE_NAME, ParticipantDep, RuntimeDep, SessionDep
 from server.schemas import CompleteIn, ConsentIn, EventIn, FinalIn, PredictionIn, QuestionnaireIn
+from server.writer import CommitFailed, Writer
 
 router = APIRouter(prefix="/api", tags=["participant"])
 
@@ -31,11 +32,27 @@ def post_consent(body: ConsentIn, db: SessionDep, sess: ParticipantDep) -> JSONR
 
 
 @router.post("/predictions")
-def post_prediction(
-    body: PredictionIn, db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep
-) -> JSONResponse:
+async def post_prediction(body: PredictionIn, request: Request) -> JSONResponse:
     """One arrow-key prediction; a retry gets the original acknowledgement."""
-    return _ack(store.record_prediction(db, runtime, sess, body))
+    # Async and without SessionDep: the writer thread does the database work (group commit), and
+    # this handler only waits, in the event loop, for the batch holding its row to be committed.
+    token = request.cookies.get(COOKIE_NAME)
+    if not token:
+        raise store.Unauthorized("no valid study session: open the study link again")
+    state = request.app.state
+    writer: Writer = state.writer
+    try:
+        op = store.prediction_op(state.runtime, state.hot_cache, token, body)
+        result = await writer.submit(op)
+    except CommitFailed:
+        return JSONResponse(
+            {"detail": "not stored (database error): send it again"},
+            status_code=503,
+            headers={"Cache-Control": "no-store"},
+        )
+    if isinstance(result, store.StoreError):
+        raise result
+    return _ack(result)
 
 
 @router.post("/events")

@@ -1,0 +1,151 @@
+"""Group commit: one writer thread owns one write connection and commits queued operations in
+batches, one transaction (one fsync on SQLite) per batch (docs/benchmarks.md, Load).
+
+An operation is a function of a Connection. Each runs inside its own SAVEPOINT, so one that raises
+(a 422, a 403, an IntegrityError) is rolled back alone and the rest of the batch still commits. No
+future is resolved before its batch's COMMIT has returned: an acknowledgement still means the row is
+durable. If the COMMIT fails, every operation of the batch gets CommitFailed (nothing of it was
+acknowledged; the client retries with the same client_id, which idempotency makes safe).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from typing import Any, TypeVar
+
+from sqlalchemy import Connection, Engine
+
+from server.db import BEGIN_IMMEDIATE
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+Op = Callable[[Connection], Any]
+_Item = tuple[Op, "Future[Any]"]
+
+
+class CommitFailed(Exception):
+    """The batch's COMMIT (or BEGIN) failed: nothing of it is acknowledged; retry."""
+
+
+class Writer:
+    """Runs submitted operations on one connection, `max_batch` at most per transaction."""
+
+    def __init__(self, engine: Engine, *, max_batch: int = 64, linger_s: float = 0.001) -> None:
+        # SQLite: BEGIN IMMEDIATE, so the write lock is taken up front and never upgraded mid-batch.
+        self._engine = engine.execution_options(**{BEGIN_IMMEDIATE: True})
+        self.max_batch = max_batch
+        # A short wait after the first operation lets concurrent requests join its batch.
+        self.linger_s = linger_s
+        self._queue: queue.SimpleQueue[_Item | None] = queue.SimpleQueue()
+        self._thread: threading.Thread | None = None
+        self._conn: Connection | None = None
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="pl-writer", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 30.0) -> None:
+        """Finish what is queued, then close the connection."""
+        if self._thread is None:
+            return
+        self._queue.put(None)
+        self._thread.join(timeout)
+        self._thread = None
+
+    async def submit(self, op: Callable[[Connection], T]) -> T:
+        """op's result once its batch is committed; its exception, or CommitFailed."""
+        if self._thread is None or not self._thread.is_alive():
+            raise CommitFailed("the writer is not running")
+        fut: Future[T] = Future()
+        self._queue.put((op, fut))
+        return await asyncio.wrap_future(fut)
+
+    # ---- the writer thread ----------------------------------------------------------------------
+
+    def _run(self) -> None:
+        stopping = False
+        while not stopping:
+            batch, stopping = self._take()
+            if batch:
+                self._write(batch)
+        self._close()
+
+    def _take(self) -> tuple[list[_Item], bool]:
+        """(batch, stop requested): blocks for the first operation, then gathers up to max_batch."""
+        first = self._queue.get()
+        if first is None:
+            return [], True
+        batch = [first]
+        deadline = time.monotonic() + self.linger_s
+        while len(batch) < self.max_batch:
+            try:
+                remaining = deadline - time.monotonic()
+                if remaining > 0:
+                    item = self._queue.get(timeout=remaining)
+                else:
+                    item = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            if item is None:
+                return batch, True
+            batch.append(item)
+        return batch, False
+
+    def _write(self, batch: list[_Item]) -> None:
+        # A request whose client went away was cancelled: skip it (its retry is idempotent anyway).
+        live = [(op, fut) for op, fut in batch if fut.set_running_or_notify_cancel()]
+        if not live:
+            return
+        outcomes: list[tuple[Future[Any], Any, BaseException | None]] = []
+        try:
+            conn = self._connection()
+            tx = conn.begin()
+            for op, fut in live:
+                try:
+                    with conn.begin_nested():
+                        result = op(conn)
+                except Exception as exc:  # rolled back to its savepoint; the others go on
+                    outcomes.append((fut, None, exc))
+                else:
+                    outcomes.append((fut, result, None))
+            tx.commit()
+        except Exception as exc:
+            log.exception("writer: a batch of %d failed; none of it is acknowledged", len(live))
+            self._discard()
+            for _op, fut in live:
+                fut.set_exception(CommitFailed(str(exc)))
+            return
+        # Only now, after COMMIT returned, may anyone learn of these results.
+        for fut, result, error in outcomes:
+            if error is None:
+                fut.set_result(result)
+            else:
+                fut.set_exception(error)
+
+    def _connection(self) -> Connection:
+        if self._conn is None:
+            self._conn = self._engine.connect()
+        return self._conn
+
+    def _discard(self) -> None:
+        """Drop the connection after a failure (closing it rolls back whatever was left open)."""
+        if self._conn is None:
+            return
+        try:
+            self._conn.invalidate()
+            self._conn.close()
+        except Exception:
+            log.exception("writer: closing the failed connection")
+        self._conn = None
+
+    def _close(self) -> None:
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None

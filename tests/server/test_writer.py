@@ -1,0 +1,164 @@
+"""The group-commit writer (server/writer.py) with the prediction operation of server/store.py:
+savepoints isolate a failing operation, duplicates collapse, a failed commit acknowledges
+nothing."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from sqlalchemy import event, func, select
+
+from server import store
+from server.deps import COOKIE_NAME
+from server.models import Prediction, SubmissionConflict
+from server.schemas import PredictionIn
+from server.writer import CommitFailed, Writer
+from tests.server.conftest import Harness, new_id, prediction
+
+
+def count(h: Harness, model: Any) -> int:
+    with h.db() as db:
+        return int(db.scalar(select(func.count()).select_from(model)))
+
+
+@pytest.fixture
+def writer(harness: Harness) -> Iterator[Writer]:
+    """A second writer on the app's database; its long linger puts everything submitted at once
+    into one batch."""
+    w = Writer(harness.app.state.engine, linger_s=0.5)
+    w.start()
+    yield w
+    w.stop()
+
+
+def participant(h: Harness) -> tuple[Any, str, list[dict[str, Any]]]:
+    c = h.participant()
+    assert c.post("/api/consent", json={}).status_code == 200
+    return c, c.cookies[COOKIE_NAME], c.get("/api/session").json()["trials"]
+
+
+def submit_all(h: Harness, w: Writer, token: str, bodies: list[dict[str, Any]]) -> list[Any]:
+    """Submit every body at once; results or exceptions, in order."""
+    cache = store.HotPathCache()
+
+    async def go() -> list[Any]:
+        ops = [
+            store.prediction_op(h.runtime, cache, token, PredictionIn.model_validate(b))
+            for b in bodies
+        ]
+        return await asyncio.gather(*(w.submit(op) for op in ops), return_exceptions=True)
+
+    return asyncio.run(go())
+
+
+def count_commits(h: Harness) -> list[int]:
+    commits = [0]
+
+    @event.listens_for(h.app.state.engine, "commit")
+    def _count(_conn: Any) -> None:
+        commits[0] += 1
+
+    return commits
+
+
+def test_one_failing_operation_leaves_the_rest_of_its_batch(
+    harness: Harness, writer: Writer
+) -> None:
+    _c, token, trials = participant(harness)
+    trial = trials[1]
+    first = prediction(trial, 0)
+    bodies = [
+        first,
+        prediction(trial, 1),
+        {**first, "client_id": new_id()},  # same (trajectory, step): 409, kept
+        prediction(trial, len(trial["actions"]), key="up"),  # outside the trajectory: 422
+        prediction(trial, 2),
+    ]
+    commits = count_commits(harness)
+    results = submit_all(harness, writer, token, bodies)
+    assert commits == [1]  # one batch, one transaction
+    assert [type(r) for r in results] == [
+        store.Ack,
+        store.Ack,
+        store.Conflict,
+        store.FieldError,
+        store.Ack,
+    ]
+    assert [r.client_id for r in results if isinstance(r, store.Ack)] == [
+        bodies[i]["client_id"] for i in (0, 1, 4)
+    ]
+    assert count(harness, Prediction) == 3
+    with harness.db() as db:
+        conflict = db.scalars(select(SubmissionConflict)).one()
+    assert conflict.client_id == bodies[2]["client_id"]
+    assert conflict.natural_key == "block=1 maze_position=0 step=0"
+
+
+def test_an_operation_that_raises_is_rolled_back_alone(harness: Harness, writer: Writer) -> None:
+    _c, token, trials = participant(harness)
+    cache = store.HotPathCache()
+    good = store.prediction_op(
+        harness.runtime, cache, token, PredictionIn(**prediction(trials[1], 0))
+    )
+    half = store.prediction_op(
+        harness.runtime, cache, token, PredictionIn(**prediction(trials[1], 1))
+    )
+
+    def half_then_fail(conn: Any) -> Any:
+        half(conn)  # its row is written, then the operation fails: the savepoint takes it back
+        raise RuntimeError("boom")
+
+    async def go() -> list[Any]:
+        return await asyncio.gather(
+            writer.submit(good), writer.submit(half_then_fail), return_exceptions=True
+        )
+
+    ok, failed = asyncio.run(go())
+    assert isinstance(ok, store.Ack) and isinstance(failed, RuntimeError)
+    with harness.db() as db:
+        assert list(db.scalars(select(Prediction.step))) == [0]
+
+
+def test_concurrent_duplicates_store_one_row_and_identical_acks(
+    harness: Harness, writer: Writer
+) -> None:
+    c, token, trials = participant(harness)
+    body = prediction(trials[1], 3)
+    results = submit_all(harness, writer, token, [body] * 12)
+    assert all(isinstance(r, store.Ack) for r in results)
+    assert len(set(results)) == 1
+    assert count(harness, Prediction) == 1
+    # a later retry over HTTP (the app's own writer) answers byte for byte the same
+    r = c.post("/api/predictions", json=body)
+    assert r.status_code == 200 and r.json() == results[0].as_dict()
+    assert count(harness, Prediction) == 1 and count(harness, SubmissionConflict) == 0
+
+
+def test_failed_commit_acknowledges_nothing_and_a_retry_stores_once(
+    harness: Harness, writer: Writer
+) -> None:
+    c, token, trials = participant(harness)
+    bodies = [prediction(trials[1], step) for step in range(3)]
+    engine = harness.app.state.engine
+
+    def fail(_conn: Any) -> None:
+        raise OSError("injected: disk full")
+
+    event.listen(engine, "commit", fail)
+    try:
+        results = submit_all(harness, writer, token, bodies)
+        assert all(isinstance(r, CommitFailed) for r in results), results
+        # the HTTP answer is a 503 (the client's outbox retries it)
+        r = c.post("/api/predictions", json=bodies[0])
+        assert r.status_code == 503
+    finally:
+        event.remove(engine, "commit", fail)
+    assert count(harness, Prediction) == 0
+    # the writers reconnect; the retries (same client ids) store each row once
+    retried = submit_all(harness, writer, token, bodies)
+    assert [r.client_id for r in retried] == [b["client_id"] for b in bodies]
+    assert c.post("/api/predictions", json=bodies[0]).json() == retried[0].as_dict()
+    assert count(harness, Prediction) == 3
