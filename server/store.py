@@ -16,12 +16,13 @@ import logging
 import secrets
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any, cast
 
-from sqlalchemy import Connection, Table, func, insert, select, text, update
+from sqlalchemy import Connection, Table, bindparam, func, insert, select, text, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, joinedload
 
@@ -41,6 +42,7 @@ from server.models import (
 )
 from server.runtime import StudyRuntime
 from server.schemas import EventIn, FinalIn, PredictionIn, QuestionnaireIn
+from server.writer import savepoint
 
 log = logging.getLogger(__name__)
 
@@ -632,12 +634,32 @@ class HotPathCache:
         self.touched: dict[str, float] = {}  # session public id -> monotonic time of last touch
 
 
+# Built once: building and cache-keying a statement per call cost more than running it.
+_SELECT_HOT_SESSION = (
+    select(_sessions.c.id, _sessions.c.public_id, _sessions.c.status, _sessions.c.consented_at)
+    .join(_participants, _participants.c.id == _sessions.c.participant_id)
+    .where(
+        _sessions.c.token_hash == bindparam("token_hash"),
+        _participants.c.study_id == bindparam("study_id"),
+    )
+)
+_INSERT_PREDICTION = insert(_predictions)
+
+
+@contextmanager
+def _statement_savepoint(conn: Connection) -> Iterator[None]:
+    """Keeps the transaction usable after a failed statement. PostgreSQL aborts the transaction
+    on any error; SQLite rolls back only the failed statement, so it needs no savepoint."""
+    if conn.dialect.name == "sqlite":
+        yield
+        return
+    with savepoint(conn, "pl_statement"):
+        yield
+
+
 def _hot_session(conn: Connection, runtime: StudyRuntime, token: str) -> HotSession:
-    s, p = _sessions.c, _participants.c
     row = conn.execute(
-        select(s.id, s.public_id, s.status, s.consented_at)
-        .join(_participants, p.id == s.participant_id)
-        .where(s.token_hash == hash_token(token), p.study_id == runtime.study_id)
+        _SELECT_HOT_SESSION, {"token_hash": hash_token(token), "study_id": runtime.study_id}
     ).first()
     if row is None:
         raise Unauthorized("no valid study session: open the study link again")
@@ -745,13 +767,13 @@ def prediction_op(
                 _check_open(sess, "prediction")
         else:
             # Insert first: a duplicate is the rare case, so look for one only when the UNIQUE
-            # constraints refuse the row. The inner savepoint keeps the transaction usable after
-            # the IntegrityError (PostgreSQL aborts it otherwise).
+            # constraints refuse the row.
             robot_action = traj.actions[body.step]
             try:
-                with conn.begin_nested():
+                with _statement_savepoint(conn):
                     conn.execute(
-                        insert(_predictions).values(
+                        _INSERT_PREDICTION,
+                        dict(
                             client_id=client_id,
                             session_id=sess.id,
                             trajectory_id=traj.id,
@@ -767,7 +789,7 @@ def prediction_op(
                             early_presses=body.early_presses,
                             payload_hash=h,
                             received_at=now,
-                        )
+                        ),
                     )
                 result = Ack(client_id, iso(now))
             except IntegrityError:

@@ -15,8 +15,9 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future
+from contextlib import contextmanager
 from typing import Any, TypeVar
 
 from sqlalchemy import Connection, Engine
@@ -28,6 +29,23 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 Op = Callable[[Connection], Any]
 _Item = tuple[Op, "Future[Any]"]
+
+
+@contextmanager
+def savepoint(conn: Connection, name: str = "pl_op") -> Iterator[None]:
+    """SAVEPOINT ... RELEASE, or ROLLBACK TO on an exception (which propagates).
+
+    Written out by hand: Connection.begin_nested() compiles each SAVEPOINT anew, about 0.2 ms a
+    statement here, which was a third of a prediction's cost in the writer (measured).
+    """
+    conn.exec_driver_sql(f"SAVEPOINT {name}")
+    try:
+        yield
+    except BaseException:
+        conn.exec_driver_sql(f"ROLLBACK TO SAVEPOINT {name}")
+        conn.exec_driver_sql(f"RELEASE SAVEPOINT {name}")
+        raise
+    conn.exec_driver_sql(f"RELEASE SAVEPOINT {name}")
 
 
 class CommitFailed(Exception):
@@ -109,7 +127,7 @@ class Writer:
             tx = conn.begin()
             for op, fut in live:
                 try:
-                    with conn.begin_nested():
+                    with savepoint(conn):
                         result = op(conn)
                 except Exception as exc:  # rolled back to its savepoint; the others go on
                     outcomes.append((fut, None, exc))
