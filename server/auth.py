@@ -9,8 +9,8 @@
 - CSRF: a synchronizer token stored with the session, required on every state-changing request
   made with the cookie (form field `csrf_token` or header `X-CSRF-Token`). Bearer requests carry
   no ambient credential and need none. The login form itself uses a double-submit token.
-- Throttle (`limits`, moving window): 5 failed logins from one address within 60 s -> 429 until
-  the window frees; only failures are counted, and the window is tested before the password.
+- Throttle (`limits`, moving windows): 5 failed logins from one address within 60 s -> 429 for
+  60 s from the 5th; only failures are counted, and the lockout is tested before the password.
 """
 
 from __future__ import annotations
@@ -134,21 +134,25 @@ def verify_password(db: Session, settings: Any, password: str) -> bool:
 
 
 class LoginThrottle:
-    """Failed logins per client address: `limits` moving window, 5 per 60 s, in memory."""
+    """Failed logins per client address (`limits`, in memory): the 5th failure within 60 s locks
+    the address out for 60 s from that failure, not merely until the oldest failure ages out."""
 
     def __init__(self, failures: int = LOGIN_FAILURES) -> None:
         self.storage = MemoryStorage()
         self.limiter = MovingWindowRateLimiter(self.storage)
         self.item = RateLimitItemPerMinute(failures)
+        self.lockout = RateLimitItemPerMinute(1)
 
     def allowed(self, address: str) -> bool:
-        return bool(self.limiter.test(self.item, "admin-login", address))
+        return bool(self.limiter.test(self.lockout, "admin-lockout", address))
 
     def failed(self, address: str) -> None:
         self.limiter.hit(self.item, "admin-login", address)
+        if not self.limiter.test(self.item, "admin-login", address):
+            self.limiter.hit(self.lockout, "admin-lockout", address)
 
     def retry_after(self, address: str) -> int:
-        stats = self.limiter.get_window_stats(self.item, "admin-login", address)
+        stats = self.limiter.get_window_stats(self.lockout, "admin-lockout", address)
         now = datetime.now(UTC).timestamp()
         return max(1, int(stats.reset_time - now + 0.999))
 

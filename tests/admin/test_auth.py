@@ -287,3 +287,22 @@ def test_idle_and_absolute_timeouts(client: TestClient, admin_app: FastAPI) -> N
     login(client)
     age(created_at=timedelta(hours=23), last_seen_at=timedelta(minutes=59))
     assert client.get("/api/admin/status.json").status_code == 200
+
+
+def test_lockout_lasts_60_s_from_the_fifth_failure(monkeypatch: Any) -> None:
+    # Failures spread over 50 s: a plain moving window would reopen 10 s after the 5th.
+    clock = {"now": 1_000_000.0}
+    monkeypatch.setattr("time.time", lambda: clock["now"])
+    throttle = auth.LoginThrottle()
+    for _ in range(5):
+        assert throttle.allowed("10.0.0.1")
+        throttle.failed("10.0.0.1")
+        clock["now"] += 12.5
+    clock["now"] -= 12.5  # back to the moment of the 5th failure
+    assert not throttle.allowed("10.0.0.1")
+    assert throttle.allowed("10.0.0.2")
+    clock["now"] += 59.0
+    assert not throttle.allowed("10.0.0.1")
+    assert 1 <= throttle.retry_after("10.0.0.1") <= 2
+    clock["now"] += 1.5
+    assert throttle.allowed("10.0.0.1")
