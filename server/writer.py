@@ -94,6 +94,14 @@ class Writer:
             if batch:
                 self._write(batch)
         self._close()
+        # Anything submitted while stopping was never run: say so rather than leave it waiting.
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            if item is not None and item[1].set_running_or_notify_cancel():
+                item[1].set_exception(CommitFailed("the writer stopped"))
 
     def _take(self) -> tuple[list[_Item], bool]:
         """(batch, stop requested): blocks for the first operation, then gathers up to max_batch."""
