@@ -164,7 +164,9 @@ def paper_server(live_servers: Callable[[Path], LiveServer]) -> LiveServer:
 # --- Playwright -----------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="session")
+# Module scope, not session: while sync Playwright runs, its event loop is the running loop of the
+# main thread, and every later test calling asyncio.run() would fail.
+@pytest.fixture(scope="module")
 def pw_browser(chromium_path: str, chromium_args: list[str]) -> Iterator[Any]:
     try:
         from playwright.sync_api import sync_playwright
