@@ -29,17 +29,11 @@ from server.models import (
     StudySession,
     SubmissionConflict,
     Trajectory,
+    as_utc,
 )
 
 YIELD_PER = 1000
 BLUR_KINDS = ("blur", "visibility_hidden")
-
-
-def as_utc(dt: datetime | None) -> datetime | None:
-    """SQLite returns naive datetimes for timezone-aware columns; they were stored as UTC."""
-    if dt is None:
-        return None
-    return dt if dt.tzinfo is not None else dt.replace(tzinfo=UTC)
 
 
 # ---- credentials, sessions, audit -------------------------------------------------------------
@@ -79,6 +73,17 @@ def recent_audit(db: Session, limit: int = 50) -> list[AuditRecord]:
     return list(db.scalars(select(AuditRecord).order_by(AuditRecord.id.desc()).limit(limit)))
 
 
+def blur_counts(db: Session) -> dict[int, int]:
+    """Blur and hidden-page events per session id: the data-quality flag's count."""
+    return dict(
+        db.execute(
+            select(PageEvent.session_id, func.count())
+            .where(PageEvent.kind.in_(BLUR_KINDS))
+            .group_by(PageEvent.session_id)
+        ).all()
+    )
+
+
 # ---- dashboard --------------------------------------------------------------------------------
 
 
@@ -89,13 +94,7 @@ def dashboard_sessions(db: Session) -> list[dict[str, Any]]:
             select(Prediction.trajectory_id, func.count()).group_by(Prediction.trajectory_id)
         ).all()
     )
-    blurs = dict(
-        db.execute(
-            select(PageEvent.session_id, func.count())
-            .where(PageEvent.kind.in_(BLUR_KINDS))
-            .group_by(PageEvent.session_id)
-        ).all()
-    )
+    blurs = blur_counts(db)
     trajs: dict[int, list[Trajectory]] = defaultdict(list)
     for t in db.scalars(select(Trajectory).order_by(Trajectory.session_id, Trajectory.id)):
         trajs[t.session_id].append(t)
@@ -327,13 +326,7 @@ def iter_sessions(db: Session) -> Iterator[dict[str, Any]]:
             select(Prediction.session_id, func.count()).group_by(Prediction.session_id)
         ).all()
     )
-    blurs = dict(
-        db.execute(
-            select(PageEvent.session_id, func.count())
-            .where(PageEvent.kind.in_(BLUR_KINDS))
-            .group_by(PageEvent.session_id)
-        ).all()
-    )
+    blurs = blur_counts(db)
     q = (
         select(StudySession, Participant, Study, Assignment)
         .join(Participant, StudySession.participant_id == Participant.id)

@@ -38,6 +38,7 @@ from server.models import (
     StudySession,
     SubmissionConflict,
     Trajectory,
+    as_utc,
     utcnow,
 )
 from server.runtime import StudyRuntime
@@ -97,8 +98,9 @@ class StudyVersionConflict(Exception):
 def iso(dt: datetime) -> str:
     """UTC ISO 8601 with microseconds, the same string for a fresh value and one read back
     (SQLite returns naive datetimes, PostgreSQL returns them in the connection's time zone)."""
-    dt = dt.replace(tzinfo=UTC) if dt.tzinfo is None else dt.astimezone(UTC)
-    return dt.isoformat(timespec="microseconds")
+    aware = as_utc(dt)
+    assert aware is not None
+    return aware.astimezone(UTC).isoformat(timespec="microseconds")
 
 
 def hash_token(token: str) -> str:
