@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -59,9 +59,20 @@ def make_sessionmakers(engine: Engine) -> tuple[sessionmaker[Session], sessionma
     return write, read
 
 
+# pg_advisory_xact_lock key: one startup at a time creates the tables.
+_CREATE_TABLES_LOCK = 7_099_999
+
+
 def create_tables(engine: Engine) -> None:
-    """Create every table of server.models that does not exist yet (no migrations)."""
-    Base.metadata.create_all(engine)
+    """Create every table of server.models that does not exist yet (no migrations).
+
+    On PostgreSQL several workers start at once; without the lock two of them can both see a
+    table missing and the second CREATE fails (a duplicate in pg_type), killing that worker.
+    """
+    with engine.begin() as conn:
+        if conn.dialect.name == "postgresql":
+            conn.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": _CREATE_TABLES_LOCK})
+        Base.metadata.create_all(conn)
 
 
 def sqlite_pragmas(engine: Engine) -> dict[str, Any]:

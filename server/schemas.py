@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
+from fastapi.exceptions import RequestValidationError
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    ValidationError,
+    model_validator,
+)
 
 ClientId = Annotated[
     str,
@@ -99,3 +107,15 @@ class FinalIn(Body):
 class Ack(BaseModel):
     client_id: str
     received_at: str
+
+
+B = TypeVar("B", bound=Body)
+
+
+def parse_json_body(model: type[B], raw: bytes) -> B:
+    """`raw` parsed and validated in one pass; errors as FastAPI's own body errors (loc "body")."""
+    try:
+        return model.model_validate_json(raw)
+    except ValidationError as e:
+        errors = [{**err, "loc": ("body", *err["loc"])} for err in e.errors(include_url=False)]
+        raise RequestValidationError(errors) from None

@@ -26,6 +26,7 @@ from sqlalchemy import Connection, Table, bindparam, func, insert, select, text,
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, joinedload
 
+from server import dbapi
 from server.assignment import plan
 from server.models import (
     Assignment,
@@ -43,7 +44,6 @@ from server.models import (
 )
 from server.runtime import StudyRuntime
 from server.schemas import EventIn, FinalIn, PredictionIn, QuestionnaireIn
-from server.writer import savepoint
 
 log = logging.getLogger(__name__)
 
@@ -479,10 +479,14 @@ def _check_writable(sess: StudySession | HotSession) -> None:
 
 def _check_open(sess: StudySession | HotSession, what: str) -> None:
     """New rows (not retries of stored ones) need consent and an unfinished session."""
-    if sess.consented_at is None:
+    if not _consented(sess):
         raise Conflict(f"consent is not recorded yet; {what} refused")
     if sess.status != "in_progress":
         raise Conflict(f"the session is {sess.status}; {what} refused")
+
+
+def _consented(sess: StudySession | HotSession) -> bool:
+    return sess.consented if isinstance(sess, HotSession) else sess.consented_at is not None
 
 
 def _conflict(
@@ -611,7 +615,7 @@ class HotSession:
     id: int
     public_id: str
     status: str
-    consented_at: datetime | None
+    consented: bool
 
 
 @dataclass(frozen=True)
@@ -636,36 +640,66 @@ class HotPathCache:
         self.touched: dict[str, float] = {}  # session public id -> monotonic time of last touch
 
 
-# Built once: building and cache-keying a statement per call cost more than running it.
 _SELECT_HOT_SESSION = (
-    select(_sessions.c.id, _sessions.c.public_id, _sessions.c.status, _sessions.c.consented_at)
+    select(
+        _sessions.c.id,
+        _sessions.c.public_id,
+        _sessions.c.status,
+        _sessions.c.consented_at.is_not(None),
+    )
     .join(_participants, _participants.c.id == _sessions.c.participant_id)
     .where(
         _sessions.c.token_hash == bindparam("token_hash"),
         _participants.c.study_id == bindparam("study_id"),
     )
 )
-_INSERT_PREDICTION = insert(_predictions)
+_PREDICTION_COLUMNS = (
+    "client_id", "session_id", "trajectory_id", "step", "cell", "predicted_action",
+    "robot_action", "correct", "rt_ms", "onset_ts", "key_ts", "time_origin", "early_presses",
+    "payload_hash", "received_at",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class _HotStatements:
+    """The two statements of every prediction, compiled once per dialect (server/dbapi.py)."""
+
+    select_session: dbapi.CompiledStatement
+    insert_prediction: dbapi.CompiledStatement
+
+
+_hot_statements_by_dialect: dict[tuple[str, str], _HotStatements] = {}
+
+
+def _hot_statements(conn: Connection) -> _HotStatements:
+    key = (conn.dialect.name, conn.dialect.driver)
+    hot = _hot_statements_by_dialect.get(key)
+    if hot is None:
+        hot = _hot_statements_by_dialect[key] = _HotStatements(
+            dbapi.CompiledStatement(_SELECT_HOT_SESSION, conn.dialect),
+            dbapi.CompiledStatement(insert(_predictions), conn.dialect, _PREDICTION_COLUMNS),
+        )
+    return hot
 
 
 @contextmanager
-def _statement_savepoint(conn: Connection) -> Iterator[None]:
+def _statement_savepoint(conn: Connection, cur: Any) -> Iterator[None]:
     """Keeps the transaction usable after a failed statement. PostgreSQL aborts the transaction
     on any error; SQLite rolls back only the failed statement, so it needs no savepoint."""
     if conn.dialect.name == "sqlite":
         yield
         return
-    with savepoint(conn, "pl_statement"):
+    with dbapi.savepoint(cur, "pl_statement"):
         yield
 
 
-def _hot_session(conn: Connection, runtime: StudyRuntime, token: str) -> HotSession:
-    row = conn.execute(
-        _SELECT_HOT_SESSION, {"token_hash": hash_token(token), "study_id": runtime.study_id}
-    ).first()
+def _hot_session(cur: Any, hot: _HotStatements, runtime: StudyRuntime, token: str) -> HotSession:
+    values = {"token_hash": hash_token(token), "study_id": runtime.study_id}
+    row = hot.select_session.execute(cur, values).fetchone()
     if row is None:
         raise Unauthorized("no valid study session: open the study link again")
-    return HotSession(row.id, row.public_id, row.status, row.consented_at)
+    session_id, public_id, status, consented = row
+    return HotSession(session_id, public_id, status, bool(consented))
 
 
 def _hot_trajectory(
@@ -752,7 +786,9 @@ def prediction_op(
         return conflict(conn, sess, "this client_id is already stored with another payload", now)
 
     def op(conn: Connection) -> Ack | Conflict:
-        sess = _hot_session(conn, runtime, token)
+        hot = _hot_statements(conn)
+        cur = dbapi.cursor(conn)
+        sess = _hot_session(cur, hot, runtime, token)
         _check_writable(sess)
         traj = _hot_trajectory(conn, cache, sess, body)
         n_steps = len(traj.actions)
@@ -762,7 +798,7 @@ def prediction_op(
             )
         now = utcnow()
         result: Ack | Conflict | None
-        if sess.consented_at is None or sess.status != "in_progress":
+        if not sess.consented or sess.status != "in_progress":
             # Closed to new rows, but a retry of a stored one still gets its acknowledgement.
             result = existing(conn, sess, traj, now)
             if result is None:
@@ -772,9 +808,9 @@ def prediction_op(
             # constraints refuse the row.
             robot_action = traj.actions[body.step]
             try:
-                with _statement_savepoint(conn):
-                    conn.execute(
-                        _INSERT_PREDICTION,
+                with _statement_savepoint(conn, cur):
+                    hot.insert_prediction.execute(
+                        cur,
                         dict(
                             client_id=client_id,
                             session_id=sess.id,
@@ -794,7 +830,7 @@ def prediction_op(
                         ),
                     )
                 result = Ack(client_id, iso(now))
-            except IntegrityError:
+            except dbapi.integrity_error(conn):
                 result = existing(conn, sess, traj, now)
                 if result is None:
                     raise

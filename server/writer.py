@@ -15,37 +15,24 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterator
-from concurrent.futures import Future
-from contextlib import contextmanager
+from collections import defaultdict
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 from sqlalchemy import Connection, Engine
 
+from server import dbapi
 from server.db import BEGIN_IMMEDIATE
 
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 Op = Callable[[Connection], Any]
-_Item = tuple[Op, "Future[Any]"]
-
-
-@contextmanager
-def savepoint(conn: Connection, name: str = "pl_op") -> Iterator[None]:
-    """SAVEPOINT ... RELEASE, or ROLLBACK TO on an exception (which propagates).
-
-    Written out by hand: Connection.begin_nested() compiles each SAVEPOINT anew, about 0.2 ms a
-    statement here, which was a third of a prediction's cost in the writer (measured).
-    """
-    conn.exec_driver_sql(f"SAVEPOINT {name}")
-    try:
-        yield
-    except BaseException:
-        conn.exec_driver_sql(f"ROLLBACK TO SAVEPOINT {name}")
-        conn.exec_driver_sql(f"RELEASE SAVEPOINT {name}")
-        raise
-    conn.exec_driver_sql(f"RELEASE SAVEPOINT {name}")
+# (operation, the submitting event loop, the future it awaits there)
+_Item = tuple[Op, asyncio.AbstractEventLoop, "asyncio.Future[Any]"]
+# (future, result, exception): what one operation came to, and the loop its future belongs to
+_Outcome = tuple["asyncio.Future[Any]", Any, BaseException | None]
+_LoopOutcome = tuple[asyncio.AbstractEventLoop, "asyncio.Future[Any]", Any, BaseException | None]
 
 
 class CommitFailed(Exception):
@@ -64,9 +51,12 @@ class Writer:
         self._queue: queue.SimpleQueue[_Item | None] = queue.SimpleQueue()
         self._thread: threading.Thread | None = None
         self._conn: Connection | None = None
+        # Read on every submit: a plain flag, where Thread.is_alive() took a lock each time.
+        self._running = False
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="pl-writer", daemon=True)
+        self._running = True
         self._thread.start()
 
     def stop(self, timeout: float = 30.0) -> None:
@@ -79,20 +69,24 @@ class Writer:
 
     async def submit(self, op: Callable[[Connection], T]) -> T:
         """op's result once its batch is committed; its exception, or CommitFailed."""
-        if self._thread is None or not self._thread.is_alive():
+        if not self._running:
             raise CommitFailed("the writer is not running")
-        fut: Future[T] = Future()
-        self._queue.put((op, fut))
-        return await asyncio.wrap_future(fut)
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[T] = loop.create_future()
+        self._queue.put((op, loop, fut))
+        return await fut
 
     # ---- the writer thread ----------------------------------------------------------------------
 
     def _run(self) -> None:
         stopping = False
-        while not stopping:
-            batch, stopping = self._take()
-            if batch:
-                self._write(batch)
+        try:
+            while not stopping:
+                batch, stopping = self._take()
+                if batch:
+                    self._write(batch)
+        finally:
+            self._running = False
         self._close()
         # Anything submitted while stopping was never run: say so rather than leave it waiting.
         while True:
@@ -100,8 +94,8 @@ class Writer:
                 item = self._queue.get_nowait()
             except queue.Empty:
                 break
-            if item is not None and item[1].set_running_or_notify_cancel():
-                item[1].set_exception(CommitFailed("the writer stopped"))
+            if item is not None:
+                _resolve_soon([(item[1], item[2], None, CommitFailed("the writer stopped"))])
 
     def _take(self) -> tuple[list[_Item], bool]:
         """(batch, stop requested): blocks for the first operation, then gathers up to max_batch."""
@@ -126,34 +120,31 @@ class Writer:
 
     def _write(self, batch: list[_Item]) -> None:
         # A request whose client went away was cancelled: skip it (its retry is idempotent anyway).
-        live = [(op, fut) for op, fut in batch if fut.set_running_or_notify_cancel()]
+        # Reading done() from this thread can race with a cancellation; then the op just runs.
+        live = [item for item in batch if not item[2].done()]
         if not live:
             return
-        outcomes: list[tuple[Future[Any], Any, BaseException | None]] = []
+        outcomes: list[_LoopOutcome] = []
         try:
             conn = self._connection()
             tx = conn.begin()
-            for op, fut in live:
+            cur = dbapi.cursor(conn)
+            for op, loop, fut in live:
                 try:
-                    with savepoint(conn):
+                    with dbapi.savepoint(cur, "pl_op"):
                         result = op(conn)
                 except Exception as exc:  # rolled back to its savepoint; the others go on
-                    outcomes.append((fut, None, exc))
+                    outcomes.append((loop, fut, None, exc))
                 else:
-                    outcomes.append((fut, result, None))
+                    outcomes.append((loop, fut, result, None))
             tx.commit()
         except Exception as exc:
             log.exception("writer: a batch of %d failed; none of it is acknowledged", len(live))
             self._discard()
-            for _op, fut in live:
-                fut.set_exception(CommitFailed(str(exc)))
+            _resolve_soon([(loop, fut, None, CommitFailed(str(exc))) for _op, loop, fut in live])
             return
         # Only now, after COMMIT returned, may anyone learn of these results.
-        for fut, result, error in outcomes:
-            if error is None:
-                fut.set_result(result)
-            else:
-                fut.set_exception(error)
+        _resolve_soon(outcomes)
 
     def _connection(self) -> Connection:
         if self._conn is None:
@@ -175,3 +166,25 @@ class Writer:
         if self._conn is not None:
             self._conn.close()
             self._conn = None
+
+
+def _resolve_soon(outcomes: list[_LoopOutcome]) -> None:
+    """Hand each outcome to its future, with one wake-up per event loop rather than per future."""
+    by_loop: dict[asyncio.AbstractEventLoop, list[_Outcome]] = defaultdict(list)
+    for loop, fut, result, error in outcomes:
+        by_loop[loop].append((fut, result, error))
+    for loop, items in by_loop.items():
+        try:
+            loop.call_soon_threadsafe(_resolve, items)
+        except RuntimeError:  # that loop is closed: nobody is waiting any more
+            pass
+
+
+def _resolve(items: list[_Outcome]) -> None:
+    for fut, result, error in items:
+        if fut.done():  # cancelled meanwhile
+            continue
+        if error is None:
+            fut.set_result(result)
+        else:
+            fut.set_exception(error)

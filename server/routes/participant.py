@@ -7,7 +7,15 @@ from fastapi.responses import JSONResponse
 
 from server import store
 from server.deps import COOKIE_NAME, ParticipantDep, RuntimeDep, SessionDep
-from server.schemas import CompleteIn, ConsentIn, EventIn, FinalIn, PredictionIn, QuestionnaireIn
+from server.schemas import (
+    CompleteIn,
+    ConsentIn,
+    EventIn,
+    FinalIn,
+    PredictionIn,
+    QuestionnaireIn,
+    parse_json_body,
+)
 from server.writer import CommitFailed, Writer
 
 router = APIRouter(prefix="/api", tags=["participant"])
@@ -31,11 +39,21 @@ def post_consent(body: ConsentIn, db: SessionDep, sess: ParticipantDep) -> JSONR
     return JSONResponse(store.record_consent(db, sess))
 
 
-@router.post("/predictions")
-async def post_prediction(body: PredictionIn, request: Request) -> JSONResponse:
+# The body is parsed by pydantic's own JSON parser (one pass in Rust) instead of a FastAPI body
+# parameter (json.loads, then validation): on the hottest route that was a measurable share of
+# its cost (docs/benchmarks.md, Load). The OpenAPI schema still documents it.
+PREDICTION_BODY = {
+    "required": True,
+    "content": {"application/json": {"schema": PredictionIn.model_json_schema()}},
+}
+
+
+@router.post("/predictions", openapi_extra={"requestBody": PREDICTION_BODY})
+async def post_prediction(request: Request) -> JSONResponse:
     """One arrow-key prediction; a retry gets the original acknowledgement."""
     # Async and without SessionDep: the writer thread does the database work (group commit), and
     # this handler only waits, in the event loop, for the batch holding its row to be committed.
+    body = parse_json_body(PredictionIn, await request.body())
     token = request.cookies.get(COOKIE_NAME)
     if not token:
         raise store.Unauthorized("no valid study session: open the study link again")

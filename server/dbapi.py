@@ -1,0 +1,73 @@
+"""Core statements compiled once per dialect and run straight on the DBAPI cursor.
+
+For the prediction path only (server/store.py): there, SQLAlchemy's per-execute work (building
+the execution context, caching keys, result objects) cost about 120 µs of a 155 µs operation,
+measured in-process (docs/benchmarks.md, Load). Everything else keeps using SQLAlchemy.
+The statements are still written and compiled by SQLAlchemy, so the SQL, the dialect's
+paramstyle and the columns' bind conversions (SQLite's datetime strings, booleans) are its own.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from typing import Any
+
+from sqlalchemy import Connection
+from sqlalchemy.engine import Dialect
+from sqlalchemy.sql.expression import ClauseElement
+
+
+class CompiledStatement:
+    """`statement` compiled for `dialect`; execute() takes the same dict SQLAlchemy would."""
+
+    def __init__(
+        self, statement: ClauseElement, dialect: Dialect, column_keys: Sequence[str] | None = None
+    ) -> None:
+        compiled = statement.compile(
+            dialect=dialect, column_keys=list(column_keys) if column_keys else None
+        )
+        self.sql = compiled.string
+        self._order = tuple(compiled.positiontup or ()) if compiled.positional else None
+        self._processors = {}
+        for name, bind in compiled.binds.items():
+            process = dialect.type_descriptor(bind.type).bind_processor(dialect)
+            if process is not None:
+                self._processors[name] = process
+
+    def parameters(self, values: Mapping[str, Any]) -> Sequence[Any] | Mapping[str, Any]:
+        if self._processors:
+            values = {
+                k: (self._processors[k](v) if k in self._processors else v)
+                for k, v in values.items()
+            }
+        if self._order is not None:
+            return tuple(values[k] for k in self._order)
+        return values
+
+    def execute(self, cursor: Any, values: Mapping[str, Any]) -> Any:
+        cursor.execute(self.sql, self.parameters(values))
+        return cursor
+
+
+def cursor(conn: Connection) -> Any:
+    """A DBAPI cursor on `conn`'s connection, inside the transaction `conn` has open."""
+    return conn.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
+
+
+def integrity_error(conn: Connection) -> type[Exception]:
+    """The driver's IntegrityError (PEP 249 puts it on the module), raised by a raw cursor."""
+    return conn.dialect.loaded_dbapi.IntegrityError  # type: ignore[no-any-return]
+
+
+@contextmanager
+def savepoint(cur: Any, name: str) -> Iterator[None]:
+    """SAVEPOINT ... RELEASE on a raw cursor, or ROLLBACK TO on an exception (which propagates)."""
+    cur.execute(f"SAVEPOINT {name}")
+    try:
+        yield
+    except BaseException:
+        cur.execute(f"ROLLBACK TO SAVEPOINT {name}")
+        cur.execute(f"RELEASE SAVEPOINT {name}")
+        raise
+    cur.execute(f"RELEASE SAVEPOINT {name}")
