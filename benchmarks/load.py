@@ -32,7 +32,6 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import httpx
 
@@ -308,14 +307,6 @@ async def closed_loop(
     await asyncio.gather(*(run() for _ in range(concurrency)))
     result.elapsed_s = duration_s
     return result
-
-
-def app_from_env() -> Any:
-    """uvicorn --factory benchmarks.load:app_from_env: the app from APP_* (one per worker)."""
-    from server.app import create_app
-    from server.settings import Settings
-
-    return create_app(Settings())
 
 
 # --- one backend ----------------------------------------------------------------------------------

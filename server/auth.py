@@ -100,8 +100,8 @@ def bootstrap_admin(
     if generated is not None:
         # Printed exactly once: the next start finds the hash and cannot recover the password.
         log.warning(
-            "\n  Admin login: %s\n  Generated admin password (shown only now; set APP_ADMIN_PASSWORD"
-            " to choose one): %s\n",
+            "\n  Admin login: %s\n  Generated admin password (shown only now; set"
+            " APP_ADMIN_PASSWORD to choose one): %s\n",
             url,
             generated,
         )

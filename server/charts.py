@@ -32,7 +32,8 @@ def questionnaire_chart(
     for v in range(1, 8):
         out.append(
             f'<line x1="{left}" x2="{w - 10}" y1="{y_of(v):.1f}" y2="{y_of(v):.1f}" stroke="#ddd"/>'
-            f'<text x="{left - 6}" y="{y_of(v) + 4:.1f}" font-size="11" text-anchor="end">{v}</text>'
+            f'<text x="{left - 6}" y="{y_of(v) + 4:.1f}" font-size="11" text-anchor="end">'
+            f"{v}</text>"
         )
     index = {(r["item"], r["policy"]): r for r in summary}
     for gi, item in enumerate(items):

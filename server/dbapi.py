@@ -13,7 +13,8 @@ from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any
 
-from sqlalchemy import Connection
+from sqlalchemy import Connection, Table
+from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import Dialect
 from sqlalchemy.sql.expression import ClauseElement
 
@@ -50,14 +51,16 @@ class CompiledStatement:
         return cursor
 
 
+def insert_or_ignore(dialect: Dialect, table: Table) -> ClauseElement:
+    """INSERT ... ON CONFLICT DO NOTHING: a row refused by any UNIQUE constraint is skipped, and
+    the cursor's rowcount is 0 instead of an IntegrityError."""
+    module = postgresql if dialect.name == "postgresql" else sqlite
+    return module.insert(table).on_conflict_do_nothing()
+
+
 def cursor(conn: Connection) -> Any:
     """A DBAPI cursor on `conn`'s connection, inside the transaction `conn` has open."""
     return conn.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
-
-
-def integrity_error(conn: Connection) -> type[Exception]:
-    """The driver's IntegrityError (PEP 249 puts it on the module), raised by a raw cursor."""
-    return conn.dialect.loaded_dbapi.IntegrityError  # type: ignore[no-any-return]
 
 
 @contextmanager

@@ -39,7 +39,8 @@ def _cell_name(x: int, y: int) -> str:
 def inner_value(
     kind: str, cell: Mapping[str, Any] | None, model_error: float | None
 ) -> float | None:
-    """The inner square's intensity in [0, 1] (None: no square); > 1 means "above the cap" (black)."""
+    """The inner square's intensity in [0, 1] (None: no square); > 1 means "above the cap"
+    (black)."""
     if kind == "model":
         return None if model_error is None else max(0.0, min(1.0, model_error))
     if not cell or not cell.get("visits"):
@@ -123,7 +124,8 @@ def render_heatmap(
                 )
             out.append("</g>")
     out.append(
-        f'<text x="0" y="{h - 4}" font-size="11" font-family="sans-serif">{escape(title or label)}</text>'
+        f'<text x="0" y="{h - 4}" font-size="11" font-family="sans-serif">'
+        f"{escape(title or label)}</text>"
     )
     out.append("</svg>")
     return Markup("".join(out))

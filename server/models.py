@@ -106,7 +106,8 @@ class StudySession(Base):
 
 
 class Assignment(Base):
-    """The randomisation drawn for a session, all of it from `seed`, stored before anything is shown."""
+    """The randomisation drawn for a session, all of it from `seed`, stored before anything is
+    shown."""
 
     __tablename__ = "assignments"
 
@@ -173,7 +174,8 @@ class Prediction(Base):
 
 
 class QuestionnaireResponse(Base):
-    """The 3-item Likert questionnaire after a block (1 = strongly disagree .. 7 = strongly agree)."""
+    """The 3-item Likert questionnaire after a block (1 = strongly disagree .. 7 = strongly
+    agree)."""
 
     __tablename__ = "questionnaire_responses"
     __table_args__ = (UniqueConstraint("session_id", "block"),)
@@ -231,7 +233,8 @@ class PageEvent(Base):
 
 
 class SubmissionConflict(Base):
-    """A payload refused with 409 because another one is stored under the same key: kept, not lost."""
+    """A payload refused with 409 because another one is stored under the same key: kept, not
+    lost."""
 
     __tablename__ = "submission_conflicts"
 

@@ -16,13 +16,22 @@ import logging
 import secrets
 import time
 import uuid
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any, cast
 
-from sqlalchemy import Connection, Table, bindparam, func, insert, select, text, update
+from sqlalchemy import (
+    Connection,
+    Table,
+    bindparam,
+    func,
+    insert,
+    literal_column,
+    select,
+    text,
+    update,
+)
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, joinedload
 
@@ -406,11 +415,23 @@ def redirect_url(runtime: StudyRuntime, code: str | None) -> str | None:
     return template.replace("{code}", code)
 
 
-def session_state(db: Session, runtime: StudyRuntime, sess: StudySession) -> dict[str, Any]:
-    """GET /api/session: everything the client needs to rebuild its screen (no policy names)."""
+def session_state(
+    db: Session, runtime: StudyRuntime, sess: StudySession, cache: HotPathCache | None = None
+) -> dict[str, Any]:
+    """GET /api/session: everything the client needs to rebuild its screen (no policy names).
+
+    With `cache`, the trajectories read here are handed to the prediction path too: it would
+    otherwise read them again at the participant's first prediction."""
     study = runtime.config.study
     texts = study.texts
     trajectories = _trajectories(db, sess)
+    if cache is not None:
+        cache.remember(
+            sess.token_hash,
+            sess.id,
+            sess.public_id,
+            ((t.id, t.block, t.maze_position, t.cells, t.actions) for t in trajectories),
+        )
     answered = _answered(db, sess)
     colors_used = sorted({t.robot_color for t in trajectories})
     trials = [
@@ -610,7 +631,7 @@ class Unauthorized(StoreError):
 
 @dataclass(frozen=True)
 class HotSession:
-    """The columns of a session the prediction path reads (looked up anew in every operation)."""
+    """The columns of a session the prediction path checks when a row is refused."""
 
     id: int
     public_id: str
@@ -625,19 +646,50 @@ class CachedTrajectory:
     actions: tuple[str, ...]
 
 
+@dataclass(frozen=True)
+class HotTarget:
+    """Where a session's predictions for one maze go: found once, then kept in memory."""
+
+    session_id: int
+    session_public_id: str
+    trajectory: CachedTrajectory
+
+
 class HotPathCache:
     """What the prediction path keeps in memory. Used by the writer thread only (no lock).
 
-    Trajectories never change once created, so they are cached; keys use the session's public
-    uuid, never its integer id, which SQLite may hand out again after a deletion. Sessions
-    themselves are not cached: a withdrawal or a completion must count from the next request.
+    Trajectories never change once created, so where a token's predictions for a maze go is
+    cached, under the token's hash. The session's state is not: the insert itself checks, in its
+    WHERE, that the session still has this token and is open (a withdrawal or a completion counts
+    from the next request), and a refused row takes the full path. The integer ids are only used
+    together with the token, so an id SQLite hands out again after a deletion cannot match.
     """
 
-    MAX_TRAJECTORIES = 200_000
+    MAX_TARGETS = 200_000
 
     def __init__(self) -> None:
-        self.trajectories: dict[tuple[str, int, int], CachedTrajectory] = {}
+        self.targets: dict[tuple[str, int, int], HotTarget] = {}
         self.touched: dict[str, float] = {}  # session public id -> monotonic time of last touch
+
+    def remember(
+        self,
+        token_hash: str,
+        session_id: int,
+        session_public_id: str,
+        trajectories: Iterable[tuple[int, int, int, Sequence[str], Sequence[str]]],
+    ) -> None:
+        """Where each maze's predictions go, from (id, block, maze_position, cells, actions) rows.
+
+        Also called by GET /api/session, which reads them anyway, from the request's thread: each
+        dict assignment is atomic, so the writer thread sees a whole entry or none.
+        """
+        if len(self.targets) >= self.MAX_TARGETS:
+            self.targets.clear()
+        for traj_id, block, position, cells, actions in trajectories:
+            trajectory = CachedTrajectory(traj_id, tuple(cells), tuple(actions))
+            self.targets[(token_hash, block, position)] = HotTarget(
+                session_id, session_public_id, trajectory
+            )
 
 
 _SELECT_HOT_SESSION = (
@@ -653,16 +705,35 @@ _SELECT_HOT_SESSION = (
         _participants.c.study_id == bindparam("study_id"),
     )
 )
-_PREDICTION_COLUMNS = (
-    "client_id", "session_id", "trajectory_id", "step", "cell", "predicted_action",
-    "robot_action", "correct", "rt_ms", "onset_ts", "key_ts", "time_origin", "early_presses",
-    "payload_hash", "received_at",
+# Every column but session_id comes from the request; session_id is the session's own, and the
+# row is inserted only while that session has this token, consent and status in_progress.
+_PREDICTION_VALUES = (
+    "client_id", "trajectory_id", "step", "cell", "predicted_action", "robot_action", "correct",
+    "rt_ms", "onset_ts", "key_ts", "time_origin", "early_presses", "payload_hash", "received_at",
 )  # fmt: skip
+
+
+def _insert_prediction(dialect: Any) -> Any:
+    """INSERT INTO predictions (...) SELECT :values..., sessions.id FROM sessions WHERE the session
+    is this token's and open, skipping a row a UNIQUE constraint refuses (ON CONFLICT DO NOTHING)
+    instead of raising: on PostgreSQL an error would abort the transaction, so every insert would
+    need a savepoint, two more round trips. rowcount 1: stored; 0: take the full path."""
+    s = _sessions.c
+    values = [bindparam(name, type_=_predictions.c[name].type) for name in _PREDICTION_VALUES]
+    rows = select(*values, s.id).where(
+        s.id == bindparam("target_session_id"),
+        s.token_hash == bindparam("token_hash"),
+        s.status == literal_column("'in_progress'"),
+        s.consented_at.is_not(None),
+    )
+    return dbapi.insert_or_ignore(dialect, _predictions).from_select(
+        [*_PREDICTION_VALUES, "session_id"], rows
+    )
 
 
 @dataclass(frozen=True)
 class _HotStatements:
-    """The two statements of every prediction, compiled once per dialect (server/dbapi.py)."""
+    """The statements of the prediction path, compiled once per dialect (server/dbapi.py)."""
 
     select_session: dbapi.CompiledStatement
     insert_prediction: dbapi.CompiledStatement
@@ -677,24 +748,15 @@ def _hot_statements(conn: Connection) -> _HotStatements:
     if hot is None:
         hot = _hot_statements_by_dialect[key] = _HotStatements(
             dbapi.CompiledStatement(_SELECT_HOT_SESSION, conn.dialect),
-            dbapi.CompiledStatement(insert(_predictions), conn.dialect, _PREDICTION_COLUMNS),
+            dbapi.CompiledStatement(_insert_prediction(conn.dialect), conn.dialect),
         )
     return hot
 
 
-@contextmanager
-def _statement_savepoint(conn: Connection, cur: Any) -> Iterator[None]:
-    """Keeps the transaction usable after a failed statement. PostgreSQL aborts the transaction
-    on any error; SQLite rolls back only the failed statement, so it needs no savepoint."""
-    if conn.dialect.name == "sqlite":
-        yield
-        return
-    with dbapi.savepoint(cur, "pl_statement"):
-        yield
-
-
-def _hot_session(cur: Any, hot: _HotStatements, runtime: StudyRuntime, token: str) -> HotSession:
-    values = {"token_hash": hash_token(token), "study_id": runtime.study_id}
+def _hot_session(
+    cur: Any, hot: _HotStatements, runtime: StudyRuntime, token_hash: str
+) -> HotSession:
+    values = {"token_hash": token_hash, "study_id": runtime.study_id}
     row = hot.select_session.execute(cur, values).fetchone()
     if row is None:
         raise Unauthorized("no valid study session: open the study link again")
@@ -702,40 +764,35 @@ def _hot_session(cur: Any, hot: _HotStatements, runtime: StudyRuntime, token: st
     return HotSession(session_id, public_id, status, bool(consented))
 
 
-def _hot_trajectory(
-    conn: Connection, cache: HotPathCache, sess: HotSession, body: PredictionIn
-) -> CachedTrajectory:
-    key = (sess.public_id, body.block, body.maze_position)
-    traj = cache.trajectories.get(key)
-    if traj is not None:
-        return traj
+def _hot_target(
+    conn: Connection, cache: HotPathCache, sess: HotSession, token_hash: str, body: PredictionIn
+) -> HotTarget:
+    """The maze's target, after caching every maze of the session (one query, not one per maze)."""
     t = _trajectories_t.c
-    row = conn.execute(
-        select(t.id, t.cells, t.actions).where(
-            t.session_id == sess.id, t.block == body.block, t.maze_position == body.maze_position
-        )
-    ).first()
-    if row is None:
-        if not conn.scalar(
-            select(t.id).where(t.session_id == sess.id, t.block == body.block).limit(1)
-        ):
-            raise FieldError("block", f"block {body.block} is not a block of this session")
-        raise FieldError(
-            "maze_position", f"block {body.block} has no maze at position {body.maze_position}"
-        )
-    if len(cache.trajectories) >= cache.MAX_TRAJECTORIES:
-        cache.trajectories.clear()
-    traj = cache.trajectories[key] = CachedTrajectory(row.id, tuple(row.cells), tuple(row.actions))
-    return traj
+    rows = conn.execute(
+        select(t.id, t.block, t.maze_position, t.cells, t.actions).where(t.session_id == sess.id)
+    ).all()
+    cache.remember(token_hash, sess.id, sess.public_id, rows)
+    target = cache.targets.get((token_hash, body.block, body.maze_position))
+    if target is not None:
+        return target
+    if all(row.block != body.block for row in rows):
+        raise FieldError("block", f"block {body.block} is not a block of this session")
+    raise FieldError(
+        "maze_position", f"block {body.block} has no maze at position {body.maze_position}"
+    )
 
 
-def _hot_touch(conn: Connection, cache: HotPathCache, sess: HotSession, now: datetime) -> None:
+def _hot_touch(conn: Connection, cache: HotPathCache, target: HotTarget, now: datetime) -> None:
     # If the batch then fails to commit, this touch is lost: the next one lands TOUCH_EVERY_S later.
     clock = time.monotonic()
-    if clock - cache.touched.get(sess.public_id, -TOUCH_EVERY_S) < TOUCH_EVERY_S:
+    key = target.session_public_id
+    if clock - cache.touched.get(key, -TOUCH_EVERY_S) < TOUCH_EVERY_S:
         return
-    conn.execute(update(_sessions).where(_sessions.c.id == sess.id).values(last_seen_at=now))
-    cache.touched[sess.public_id] = clock
+    conn.execute(
+        update(_sessions).where(_sessions.c.id == target.session_id).values(last_seen_at=now)
+    )
+    cache.touched[key] = clock
 
 
 def prediction_op(
@@ -743,10 +800,15 @@ def prediction_op(
 ) -> Callable[[Connection], Ack | Conflict]:
     """POST /api/predictions as a writer operation: Ack, or a Conflict to answer with (its
     submission_conflicts row is written, so it is returned, not raised: raising would roll it back).
-    401/403/422 and the 409 of a closed session are raised (nothing to keep)."""
+    401/403/422 and the 409 of a closed session are raised (nothing to keep).
+
+    The common case is one statement: the insert, which itself checks the session (see
+    _insert_prediction). Only the first prediction of a maze, or a refused row, looks further.
+    """
     payload = body.model_dump(mode="json")
     payload["client_id"] = client_id = body.client_id.lower()
     h = payload_hash(payload)
+    token_hash = hash_token(token)
     natural_key = f"block={body.block} maze_position={body.maze_position} step={body.step}"
     p = _predictions.c
 
@@ -788,54 +850,53 @@ def prediction_op(
     def op(conn: Connection) -> Ack | Conflict:
         hot = _hot_statements(conn)
         cur = dbapi.cursor(conn)
-        sess = _hot_session(cur, hot, runtime, token)
-        _check_writable(sess)
-        traj = _hot_trajectory(conn, cache, sess, body)
+        target = cache.targets.get((token_hash, body.block, body.maze_position))
+        if target is None:
+            sess = _hot_session(cur, hot, runtime, token_hash)
+            _check_writable(sess)
+            target = _hot_target(conn, cache, sess, token_hash, body)
+        traj = target.trajectory
         n_steps = len(traj.actions)
         if body.step >= n_steps:
             raise FieldError(
                 "step", f"step {body.step} is outside this trajectory (steps 0..{n_steps - 1})"
             )
         now = utcnow()
+        robot_action = traj.actions[body.step]
+        inserted = hot.insert_prediction.execute(
+            cur,
+            dict(
+                target_session_id=target.session_id,
+                token_hash=token_hash,
+                client_id=client_id,
+                trajectory_id=traj.id,
+                step=body.step,
+                cell=traj.cells[body.step],
+                predicted_action=body.key,
+                robot_action=robot_action,
+                correct=body.key == robot_action,
+                rt_ms=body.rt_ms,
+                onset_ts=body.onset_ts,
+                key_ts=body.key_ts,
+                time_origin=body.time_origin,
+                early_presses=body.early_presses,
+                payload_hash=h,
+                received_at=now,
+            ),
+        ).rowcount
         result: Ack | Conflict | None
-        if not sess.consented or sess.status != "in_progress":
-            # Closed to new rows, but a retry of a stored one still gets its acknowledgement.
+        if inserted == 1:
+            result = Ack(client_id, iso(now))
+        else:
+            # Refused: a retry or a conflict (UNIQUE), or the session is closed, withdrawn or no
+            # longer this token's. A retry of a stored row still gets its acknowledgement.
+            sess = _hot_session(cur, hot, runtime, token_hash)
+            _check_writable(sess)
             result = existing(conn, sess, traj, now)
             if result is None:
                 _check_open(sess, "prediction")
-        else:
-            # Insert first: a duplicate is the rare case, so look for one only when the UNIQUE
-            # constraints refuse the row.
-            robot_action = traj.actions[body.step]
-            try:
-                with _statement_savepoint(conn, cur):
-                    hot.insert_prediction.execute(
-                        cur,
-                        dict(
-                            client_id=client_id,
-                            session_id=sess.id,
-                            trajectory_id=traj.id,
-                            step=body.step,
-                            cell=traj.cells[body.step],
-                            predicted_action=body.key,
-                            robot_action=robot_action,
-                            correct=body.key == robot_action,
-                            rt_ms=body.rt_ms,
-                            onset_ts=body.onset_ts,
-                            key_ts=body.key_ts,
-                            time_origin=body.time_origin,
-                            early_presses=body.early_presses,
-                            payload_hash=h,
-                            received_at=now,
-                        ),
-                    )
-                result = Ack(client_id, iso(now))
-            except dbapi.integrity_error(conn):
-                result = existing(conn, sess, traj, now)
-                if result is None:
-                    raise
-        assert result is not None
-        _hot_touch(conn, cache, sess, now)
+                raise RuntimeError(f"prediction {client_id}: refused, yet no row holds it")
+        _hot_touch(conn, cache, target, now)
         return result
 
     return op

@@ -1,8 +1,9 @@
 """Group commit: one writer thread owns one write connection and commits queued operations in
 batches, one transaction (one fsync on SQLite) per batch (docs/benchmarks.md, Load).
 
-An operation is a function of a Connection. Each runs inside its own SAVEPOINT, so one that raises
-(a 422, a 403, an IntegrityError) is rolled back alone and the rest of the batch still commits. No
+An operation is a function of a Connection; it may run more than once (see _transaction), so it
+must not act outside the database before its result is delivered. One that raises (a 422, a 403,
+an IntegrityError) is rolled back alone and the rest of the batch still commits. No
 future is resolved before its batch's COMMIT has returned: an acknowledgement still means the row is
 durable. If the COMMIT fails, every operation of the batch gets CommitFailed (nothing of it was
 acknowledged; the client retries with the same client_id, which idempotency makes safe).
@@ -124,20 +125,13 @@ class Writer:
         live = [item for item in batch if not item[2].done()]
         if not live:
             return
-        outcomes: list[_LoopOutcome] = []
         try:
             conn = self._connection()
-            tx = conn.begin()
-            cur = dbapi.cursor(conn)
-            for op, loop, fut in live:
-                try:
-                    with dbapi.savepoint(cur, "pl_op"):
-                        result = op(conn)
-                except Exception as exc:  # rolled back to its savepoint; the others go on
-                    outcomes.append((loop, fut, None, exc))
-                else:
-                    outcomes.append((loop, fut, result, None))
-            tx.commit()
+            outcomes = self._transaction(conn, live, isolated=False)
+            if outcomes is None:
+                # An operation raised: run the batch again, this time each in its own savepoint.
+                outcomes = self._transaction(conn, live, isolated=True)
+                assert outcomes is not None
         except Exception as exc:
             log.exception("writer: a batch of %d failed; none of it is acknowledged", len(live))
             self._discard()
@@ -145,6 +139,34 @@ class Writer:
             return
         # Only now, after COMMIT returned, may anyone learn of these results.
         _resolve_soon(outcomes)
+
+    @staticmethod
+    def _transaction(
+        conn: Connection, live: list[_Item], *, isolated: bool
+    ) -> list[_LoopOutcome] | None:
+        """Run `live` in one transaction and commit it. Not isolated, the first operation to raise
+        rolls it all back (None): the common batch, where none raises, saves two statements (on
+        PostgreSQL two round trips) per operation. Isolated, each runs inside a SAVEPOINT, and one
+        that raises is rolled back alone while the others commit."""
+        outcomes: list[_LoopOutcome] = []
+        tx = conn.begin()
+        cur = dbapi.cursor(conn) if isolated else None
+        for op, loop, fut in live:
+            try:
+                if cur is None:
+                    result = op(conn)
+                else:
+                    with dbapi.savepoint(cur, "pl_op"):
+                        result = op(conn)
+            except Exception as exc:
+                if cur is None:
+                    tx.rollback()
+                    return None
+                outcomes.append((loop, fut, None, exc))
+            else:
+                outcomes.append((loop, fut, result, None))
+        tx.commit()
+        return outcomes
 
     def _connection(self) -> Connection:
         if self._conn is None:

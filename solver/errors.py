@@ -10,7 +10,8 @@ class LayoutError(SolverError, ValueError):
 
 
 class NotConvergedError(SolverError, RuntimeError):
-    """Value iteration or policy evaluation hit its sweep limit before the residual fell below eta."""
+    """Value iteration or policy evaluation hit its sweep limit before the residual fell below
+    eta."""
 
 
 class IllDefinedProblemError(SolverError, RuntimeError):

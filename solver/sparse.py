@@ -1,4 +1,5 @@
-"""The sparse MDP form every solver routine takes: successor index arrays, one row per (state, action)."""
+"""The sparse MDP form every solver routine takes: successor index arrays, one row per
+(state, action)."""
 
 from __future__ import annotations
 

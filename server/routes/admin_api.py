@@ -1,4 +1,5 @@
-"""/api/admin/...: live status, analysis, exports, withdraw/delete (admin session or bearer token)."""
+"""/api/admin/...: live status, analysis, exports, withdraw/delete (admin session or bearer
+token)."""
 
 from __future__ import annotations
 
@@ -204,7 +205,8 @@ def analysis_json(
     exclude_first: bool | None = None,
     outlier_sd: Annotated[float | None, Query(ge=0, le=100)] = None,
 ) -> dict[str, Any]:
-    """The paper's analysis of the current study: Table 1, heatmap cells, questionnaire, rankings."""
+    """The paper's analysis of the current study: Table 1, heatmap cells, questionnaire,
+    rankings."""
     return run_analysis(db, runtime, analysis_options(runtime, exclude_first, outlier_sd))
 
 

@@ -26,11 +26,12 @@ def _ack(ack: store.Ack) -> JSONResponse:
 
 
 @router.get("/session")
-def get_session_state(db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep) -> JSONResponse:
+def get_session_state(
+    request: Request, db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep
+) -> JSONResponse:
     """The resume state: protocol texts, every trial with the steps already stored, progress."""
-    return JSONResponse(
-        store.session_state(db, runtime, sess), headers={"Cache-Control": "no-store"}
-    )
+    state = store.session_state(db, runtime, sess, request.app.state.hot_cache)
+    return JSONResponse(state, headers={"Cache-Control": "no-store"})
 
 
 @router.post("/consent")

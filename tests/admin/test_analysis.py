@@ -226,7 +226,8 @@ def test_rt_outlier_rule_with_twelve_participants() -> None:
 def test_table1_rows_and_concatenation(dataset: Any) -> None:
     r = run(dataset, outlier_sd=1.5)
     a, b, cat = row(r, "mdp_s", "A"), row(r, "mdp_s", "B"), row(r, "mdp_s", "⊕")
-    # Maze A counted errors (first step excluded): p1 {2} -> 1, p2 0, p3 1, p4 2 -> mean 1, SD sqrt(2/3)
+    # Maze A counted errors (first step excluded): p1 {2} -> 1, p2 0, p3 1, p4 2
+    # -> mean 1, SD sqrt(2/3)
     assert a["n"] == 4
     assert a["err_h"] == pytest.approx(1.0)
     assert a["err_h_sd"] == pytest.approx(math.sqrt(2 / 3))

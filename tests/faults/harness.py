@@ -116,12 +116,7 @@ class LiveServer:
         assert self.proc is None
         log = open(self.log_path, "ab")  # noqa: SIM115 - owned by the child's lifetime
         address = ["--host", "127.0.0.1", "--port", str(self.port)]
-        command = [sys.executable, "-m", "server", *address]
-        if self.workers > 1:
-            # `python -m server` runs one process; several workers need uvicorn's own CLI and a
-            # factory that builds the app from the environment in each worker.
-            command = [sys.executable, "-m", "uvicorn", "--factory", "benchmarks.load:app_from_env",
-                       "--workers", str(self.workers), *address]  # fmt: skip
+        command = [sys.executable, "-m", "server", *address, "--workers", str(self.workers)]
         self.proc = subprocess.Popen(
             command,
             cwd=ROOT,

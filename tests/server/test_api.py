@@ -324,6 +324,26 @@ def test_withdrawn_session_refuses_writes(harness: Harness) -> None:
     assert count(harness, Prediction) == 0
 
 
+def test_withdrawal_and_a_new_token_count_from_the_next_prediction(harness: Harness) -> None:
+    """The prediction path keeps where a token's rows go in memory after the first one of a maze
+    (server/store.py HotPathCache); the session's state must still be read on every request."""
+    c = consented(harness, "cached")
+    trial = c.get("/api/session").json()["trials"][1]
+    assert c.post("/api/predictions", json=prediction(trial, 0)).status_code == 200
+    # resumed in another browser: the old token is refused from its very next prediction
+    other = harness.client()
+    other.get("/", params={"participant": "cached"})
+    assert c.post("/api/predictions", json=prediction(trial, 1)).status_code == 401
+    assert other.post("/api/predictions", json=prediction(trial, 1)).status_code == 200
+    # withdrawn: refused from the next prediction on, though this maze is already in the cache
+    with harness.db() as db:
+        sess = db.scalars(select(StudySession)).one()
+        sess.status = "withdrawn"
+        db.commit()
+    assert other.post("/api/predictions", json=prediction(trial, 2)).status_code == 403
+    assert count(harness, Prediction) == 2
+
+
 # ---- isolation between participants ------------------------------------------------------------
 
 
