@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import inspect
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -44,6 +45,15 @@ def asset_version(static_dir: Path) -> str:
                 st = p.stat()
                 h.update(f"{p.relative_to(static_dir)}:{st.st_size}:{st.st_mtime_ns};".encode())
     return h.hexdigest()[:12]
+
+
+def telemetry_off() -> dict[str, object]:
+    """FastAPI() arguments turning its native OpenTelemetry hooks off: nothing here exports
+    telemetry, and asking on every request whether a provider is configured cost about 5% of a
+    request (docs/benchmarks.md, Load). Older FastAPI versions have no such hooks."""
+    if "telemetry" not in inspect.signature(FastAPI.__init__).parameters:
+        return {}
+    return {"telemetry": {"tracing": False, "metrics": False, "logs": False}}
 
 
 def _startup(app: FastAPI, settings: Settings, loaded: LoadedConfig) -> None:
@@ -122,7 +132,12 @@ def create_app(settings: Settings) -> FastAPI:
             await run_in_threadpool(app.state.writer.stop)
             app.state.engine.dispose()
 
-    app = FastAPI(title=loaded.config.study.title, lifespan=lifespan, **docs_kwargs(settings.debug))
+    app = FastAPI(
+        title=loaded.config.study.title,
+        lifespan=lifespan,
+        **docs_kwargs(settings.debug),
+        **telemetry_off(),
+    )
     engine = dbmod.make_engine(
         settings.database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms
     )

@@ -29,6 +29,7 @@ class CompiledStatement:
             dialect=dialect, column_keys=list(column_keys) if column_keys else None
         )
         self.sql = compiled.string
+        self._pipelined = dialect.driver == "psycopg"
         self._order = tuple(compiled.positiontup or ()) if compiled.positional else None
         self._processors = {}
         for name, bind in compiled.binds.items():
@@ -49,6 +50,26 @@ class CompiledStatement:
     def execute(self, cursor: Any, values: Mapping[str, Any]) -> Any:
         cursor.execute(self.sql, self.parameters(values))
         return cursor
+
+    def inserted_each(self, cursor: Any, rows: Sequence[Mapping[str, Any]]) -> list[bool]:
+        """Run an INSERT once per row; whether each stored its row.
+
+        On psycopg the statement must have a RETURNING clause: all rows go in one executemany,
+        which psycopg pipelines (one round trip, where one execute each cost one round trip per
+        row), and each row's result set is empty if nothing was stored. Elsewhere (SQLite,
+        in-process) one execute per row and its rowcount.
+        """
+        if not rows:
+            return []
+        if self._pipelined:
+            cursor.executemany(self.sql, [self.parameters(r) for r in rows], returning=True)
+            stored = []
+            while True:
+                stored.append(cursor.fetchone() is not None)
+                if not cursor.nextset():
+                    break
+            return stored
+        return [self.execute(cursor, r).rowcount == 1 for r in rows]
 
 
 def insert_or_ignore(dialect: Dialect, table: Table) -> ClauseElement:

@@ -726,9 +726,12 @@ def _insert_prediction(dialect: Any) -> Any:
         s.status == literal_column("'in_progress'"),
         s.consented_at.is_not(None),
     )
-    return dbapi.insert_or_ignore(dialect, _predictions).from_select(
+    statement = dbapi.insert_or_ignore(dialect, _predictions).from_select(
         [*_PREDICTION_VALUES, "session_id"], rows
     )
+    # PostgreSQL runs a batch's rows as one pipelined executemany, whose RETURNING says which
+    # were stored (dbapi.CompiledStatement.inserted_each).
+    return statement.returning(_predictions.c.id) if dialect.name == "postgresql" else statement
 
 
 @dataclass(frozen=True)
@@ -795,66 +798,85 @@ def _hot_touch(conn: Connection, cache: HotPathCache, target: HotTarget, now: da
     cache.touched[key] = clock
 
 
-def prediction_op(
-    runtime: StudyRuntime, cache: HotPathCache, token: str, body: PredictionIn
-) -> Callable[[Connection], Ack | Conflict]:
+class PredictionOp:
     """POST /api/predictions as a writer operation: Ack, or a Conflict to answer with (its
     submission_conflicts row is written, so it is returned, not raised: raising would roll it back).
     401/403/422 and the 409 of a closed session are raised (nothing to keep).
 
-    The common case is one statement: the insert, which itself checks the session (see
-    _insert_prediction). Only the first prediction of a maze, or a refused row, looks further.
+    The common case needs one statement, the insert, which itself checks the session (see
+    _insert_prediction), and the writer runs those of a whole batch together (`group`). Only the
+    first prediction of a maze, or a refused row, takes the full path (`__call__`).
     """
-    payload = body.model_dump(mode="json")
-    payload["client_id"] = client_id = body.client_id.lower()
-    h = payload_hash(payload)
-    token_hash = hash_token(token)
-    natural_key = f"block={body.block} maze_position={body.maze_position} step={body.step}"
-    p = _predictions.c
 
-    def conflict(conn: Connection, sess: HotSession, message: str, now: datetime) -> Conflict:
-        conn.execute(
-            insert(_conflicts).values(
-                session_id=sess.id,
-                endpoint="predictions",
-                natural_key=natural_key,
-                client_id=client_id,
-                payload=json.dumps(payload, sort_keys=True),
-                received_at=now,
-            )
+    def __init__(
+        self, runtime: StudyRuntime, cache: HotPathCache, token: str, body: PredictionIn
+    ) -> None:
+        self.runtime = runtime
+        self.cache = cache
+        self.body = body
+        self.payload = body.model_dump(mode="json")
+        self.payload["client_id"] = self.client_id = body.client_id.lower()
+        self.payload_hash = payload_hash(self.payload)
+        self.token_hash = hash_token(token)
+        self.natural_key = (
+            f"block={body.block} maze_position={body.maze_position} step={body.step}"
         )
-        log.warning("409 predictions %s (session %s): %s", natural_key, sess.public_id, message)
-        return Conflict(message)
 
-    def existing(
-        conn: Connection, sess: HotSession, traj: CachedTrajectory, now: datetime
-    ) -> Ack | Conflict | None:
-        columns = (p.client_id, p.session_id, p.payload_hash, p.received_at)
-        row = conn.execute(select(*columns).where(p.client_id == client_id)).first()
-        if row is None:
-            # Under READ COMMITTED a concurrent retry can commit between the two lookups, so the
-            # row found by natural key may be this very submission: compare its client_id too.
-            row = conn.execute(
-                select(*columns).where(p.trajectory_id == traj.id, p.step == body.step)
-            ).first()
-            if row is not None and row.client_id != client_id:
-                return conflict(
-                    conn, sess, f"another response is already stored for {natural_key}", now
-                )
-        if row is None:
-            return None
-        if row.session_id == sess.id and row.payload_hash == h:
-            return Ack(row.client_id, iso(row.received_at))
-        return conflict(conn, sess, "this client_id is already stored with another payload", now)
+    def target(self) -> HotTarget | None:
+        return self.cache.targets.get((self.token_hash, self.body.block, self.body.maze_position))
 
-    def op(conn: Connection) -> Ack | Conflict:
+    def row(self, target: HotTarget, now: datetime) -> dict[str, Any]:
+        """The insert's parameters (step already checked against the trajectory)."""
+        body, traj = self.body, target.trajectory
+        robot_action = traj.actions[body.step]
+        return dict(
+            target_session_id=target.session_id,
+            token_hash=self.token_hash,
+            client_id=self.client_id,
+            trajectory_id=traj.id,
+            step=body.step,
+            cell=traj.cells[body.step],
+            predicted_action=body.key,
+            robot_action=robot_action,
+            correct=body.key == robot_action,
+            rt_ms=body.rt_ms,
+            onset_ts=body.onset_ts,
+            key_ts=body.key_ts,
+            time_origin=body.time_origin,
+            early_presses=body.early_presses,
+            payload_hash=self.payload_hash,
+            received_at=now,
+        )
+
+    @staticmethod
+    def group(conn: Connection, ops: list[PredictionOp]) -> list[Ack | None]:
+        """The common case of several predictions at once: an Ack for each row stored, None for
+        each op the writer must run itself (no cached target, a step out of range, or refused)."""
+        hot = _hot_statements(conn)
+        now = utcnow()
+        ready: list[tuple[int, HotTarget]] = []
+        for i, op in enumerate(ops):
+            target = op.target()
+            if target is not None and op.body.step < len(target.trajectory.actions):
+                ready.append((i, target))
+        rows = [ops[i].row(target, now) for i, target in ready]
+        stored = hot.insert_prediction.inserted_each(dbapi.cursor(conn), rows)
+        results: list[Ack | None] = [None] * len(ops)
+        for (i, target), ok in zip(ready, stored, strict=True):
+            if ok:
+                results[i] = Ack(ops[i].client_id, iso(now))
+                _hot_touch(conn, ops[i].cache, target, now)
+        return results
+
+    def __call__(self, conn: Connection) -> Ack | Conflict:
         hot = _hot_statements(conn)
         cur = dbapi.cursor(conn)
-        target = cache.targets.get((token_hash, body.block, body.maze_position))
+        body = self.body
+        target = self.target()
         if target is None:
-            sess = _hot_session(cur, hot, runtime, token_hash)
+            sess = _hot_session(cur, hot, self.runtime, self.token_hash)
             _check_writable(sess)
-            target = _hot_target(conn, cache, sess, token_hash, body)
+            target = _hot_target(conn, self.cache, sess, self.token_hash, body)
         traj = target.trajectory
         n_steps = len(traj.actions)
         if body.step >= n_steps:
@@ -862,44 +884,67 @@ def prediction_op(
                 "step", f"step {body.step} is outside this trajectory (steps 0..{n_steps - 1})"
             )
         now = utcnow()
-        robot_action = traj.actions[body.step]
-        inserted = hot.insert_prediction.execute(
-            cur,
-            dict(
-                target_session_id=target.session_id,
-                token_hash=token_hash,
-                client_id=client_id,
-                trajectory_id=traj.id,
-                step=body.step,
-                cell=traj.cells[body.step],
-                predicted_action=body.key,
-                robot_action=robot_action,
-                correct=body.key == robot_action,
-                rt_ms=body.rt_ms,
-                onset_ts=body.onset_ts,
-                key_ts=body.key_ts,
-                time_origin=body.time_origin,
-                early_presses=body.early_presses,
-                payload_hash=h,
-                received_at=now,
-            ),
-        ).rowcount
         result: Ack | Conflict | None
-        if inserted == 1:
-            result = Ack(client_id, iso(now))
+        if hot.insert_prediction.inserted_each(cur, [self.row(target, now)]) == [True]:
+            result = Ack(self.client_id, iso(now))
         else:
             # Refused: a retry or a conflict (UNIQUE), or the session is closed, withdrawn or no
             # longer this token's. A retry of a stored row still gets its acknowledgement.
-            sess = _hot_session(cur, hot, runtime, token_hash)
+            sess = _hot_session(cur, hot, self.runtime, self.token_hash)
             _check_writable(sess)
-            result = existing(conn, sess, traj, now)
+            result = self._existing(conn, sess, traj, now)
             if result is None:
                 _check_open(sess, "prediction")
-                raise RuntimeError(f"prediction {client_id}: refused, yet no row holds it")
-        _hot_touch(conn, cache, target, now)
+                raise RuntimeError(f"prediction {self.client_id}: refused, yet no row holds it")
+        _hot_touch(conn, self.cache, target, now)
         return result
 
-    return op
+    def _existing(
+        self, conn: Connection, sess: HotSession, traj: CachedTrajectory, now: datetime
+    ) -> Ack | Conflict | None:
+        p = _predictions.c
+        columns = (p.client_id, p.session_id, p.payload_hash, p.received_at)
+        row = conn.execute(select(*columns).where(p.client_id == self.client_id)).first()
+        if row is None:
+            # Under READ COMMITTED a concurrent retry can commit between the two lookups, so the
+            # row found by natural key may be this very submission: compare its client_id too.
+            row = conn.execute(
+                select(*columns).where(p.trajectory_id == traj.id, p.step == self.body.step)
+            ).first()
+            if row is not None and row.client_id != self.client_id:
+                return self._conflict(
+                    conn, sess, f"another response is already stored for {self.natural_key}", now
+                )
+        if row is None:
+            return None
+        if row.session_id == sess.id and row.payload_hash == self.payload_hash:
+            return Ack(row.client_id, iso(row.received_at))
+        message = "this client_id is already stored with another payload"
+        return self._conflict(conn, sess, message, now)
+
+    def _conflict(
+        self, conn: Connection, sess: HotSession, message: str, now: datetime
+    ) -> Conflict:
+        conn.execute(
+            insert(_conflicts).values(
+                session_id=sess.id,
+                endpoint="predictions",
+                natural_key=self.natural_key,
+                client_id=self.client_id,
+                payload=json.dumps(self.payload, sort_keys=True),
+                received_at=now,
+            )
+        )
+        log.warning(
+            "409 predictions %s (session %s): %s", self.natural_key, sess.public_id, message
+        )
+        return Conflict(message)
+
+
+def prediction_op(
+    runtime: StudyRuntime, cache: HotPathCache, token: str, body: PredictionIn
+) -> PredictionOp:
+    return PredictionOp(runtime, cache, token, body)
 
 
 def _event_payload(row: PageEvent) -> dict[str, Any]:

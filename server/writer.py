@@ -2,11 +2,13 @@
 batches, one transaction (one fsync on SQLite) per batch (docs/benchmarks.md, Load).
 
 An operation is a function of a Connection; it may run more than once (see _transaction), so it
-must not act outside the database before its result is delivered. One that raises (a 422, a 403,
-an IntegrityError) is rolled back alone and the rest of the batch still commits. No
-future is resolved before its batch's COMMIT has returned: an acknowledgement still means the row is
-durable. If the COMMIT fails, every operation of the batch gets CommitFailed (nothing of it was
-acknowledged; the client retries with the same client_id, which idempotency makes safe).
+must not act outside the database before its result is delivered. An operation may also have a
+`group(conn, ops) -> [result or None]` function that does the common case of many at once. One
+that raises (a 422, a 403, an IntegrityError) is rolled back alone and the rest of the batch still
+commits. No future is resolved before its batch's COMMIT has returned: an acknowledgement still
+means the row is durable. If the COMMIT fails, every operation of the batch gets CommitFailed
+(nothing of it was acknowledged; the client retries with the same client_id, which idempotency
+makes safe).
 """
 
 from __future__ import annotations
@@ -144,14 +146,26 @@ class Writer:
     def _transaction(
         conn: Connection, live: list[_Item], *, isolated: bool
     ) -> list[_LoopOutcome] | None:
-        """Run `live` in one transaction and commit it. Not isolated, the first operation to raise
-        rolls it all back (None): the common batch, where none raises, saves two statements (on
-        PostgreSQL two round trips) per operation. Isolated, each runs inside a SAVEPOINT, and one
-        that raises is rolled back alone while the others commit."""
+        """Run `live` in one transaction and commit it.
+
+        Not isolated: operations with a `group` function first go through it together (the
+        group answers those it could do, in one statement where the database allows), and the
+        first operation to raise rolls it all back (None). That is the common batch, where none
+        raises. Isolated, each runs alone inside a SAVEPOINT, and one that raises is rolled back
+        alone while the others commit.
+        """
         outcomes: list[_LoopOutcome] = []
         tx = conn.begin()
         cur = dbapi.cursor(conn) if isolated else None
-        for op, loop, fut in live:
+        try:
+            done = {} if isolated else _run_groups(conn, [op for op, _loop, _fut in live])
+        except Exception:
+            tx.rollback()
+            return None
+        for i, (op, loop, fut) in enumerate(live):
+            if i in done:
+                outcomes.append((loop, fut, done[i], None))
+                continue
             try:
                 if cur is None:
                     result = op(conn)
@@ -188,6 +202,20 @@ class Writer:
         if self._conn is not None:
             self._conn.close()
             self._conn = None
+
+
+def _run_groups(conn: Connection, ops: list[Op]) -> dict[int, Any]:
+    """{index: result} of the operations their `group` function answered."""
+    groups: dict[Callable[..., list[Any]], list[int]] = defaultdict(list)
+    for i, op in enumerate(ops):
+        group = getattr(op, "group", None)
+        if group is not None:
+            groups[group].append(i)
+    done: dict[int, Any] = {}
+    for group, indices in groups.items():
+        results = group(conn, [ops[i] for i in indices])
+        done.update((i, r) for i, r in zip(indices, results, strict=True) if r is not None)
+    return done
 
 
 def _resolve_soon(outcomes: list[_LoopOutcome]) -> None:

@@ -40,9 +40,13 @@ def participant(h: Harness) -> tuple[Any, str, list[dict[str, Any]]]:
     return c, c.cookies[COOKIE_NAME], c.get("/api/session").json()["trials"]
 
 
-def submit_all(h: Harness, w: Writer, token: str, bodies: list[dict[str, Any]]) -> list[Any]:
-    """Submit every body at once; results or exceptions, in order."""
-    cache = store.HotPathCache()
+def submit_all(
+    h: Harness, w: Writer, token: str, bodies: list[dict[str, Any]], *, warm: bool = False
+) -> list[Any]:
+    """Submit every body at once; results or exceptions, in order. warm: with the app's cache,
+    which GET /api/session filled, so the batch's common case goes through PredictionOp.group;
+    else a cold one, so each operation takes the full path."""
+    cache = h.app.state.hot_cache if warm else store.HotPathCache()
 
     async def go() -> list[Any]:
         ops = [
@@ -52,6 +56,21 @@ def submit_all(h: Harness, w: Writer, token: str, bodies: list[dict[str, Any]]) 
         return await asyncio.gather(*(w.submit(op) for op in ops), return_exceptions=True)
 
     return asyncio.run(go())
+
+
+@pytest.fixture
+def grouped(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """How many operations PredictionOp.group answered, call by call."""
+    answered: list[int] = []
+    original = store.PredictionOp.group
+
+    def counting(conn: Any, ops: list[Any]) -> list[Any]:
+        results = original(conn, ops)
+        answered.append(sum(r is not None for r in results))
+        return results
+
+    monkeypatch.setattr(store.PredictionOp, "group", staticmethod(counting))
+    return answered
 
 
 def count_commits(h: Harness) -> list[int]:
@@ -64,8 +83,9 @@ def count_commits(h: Harness) -> list[int]:
     return commits
 
 
+@pytest.mark.parametrize("warm", [False, True], ids=["full-path", "grouped"])
 def test_one_failing_operation_leaves_the_rest_of_its_batch(
-    harness: Harness, writer: Writer
+    harness: Harness, writer: Writer, grouped: list[int], warm: bool
 ) -> None:
     _c, token, trials = participant(harness)
     trial = trials[1]
@@ -78,8 +98,11 @@ def test_one_failing_operation_leaves_the_rest_of_its_batch(
         prediction(trial, 2),
     ]
     commits = count_commits(harness)
-    results = submit_all(harness, writer, token, bodies)
+    results = submit_all(harness, writer, token, bodies, warm=warm)
     assert commits == [1]  # one batch, one transaction
+    # grouped: the three new rows went in together; the batch was then redone op by op, because
+    # the 422 raised, and the group is not used in that second pass
+    assert grouped == ([3] if warm else [0])
     assert [type(r) for r in results] == [
         store.Ack,
         store.Ack,
@@ -122,19 +145,24 @@ def test_an_operation_that_raises_is_rolled_back_alone(harness: Harness, writer:
         assert list(db.scalars(select(Prediction.step))) == [0]
 
 
+@pytest.mark.parametrize("warm", [False, True], ids=["full-path", "grouped"])
 def test_concurrent_duplicates_store_one_row_and_identical_acks(
-    harness: Harness, writer: Writer
+    harness: Harness, writer: Writer, grouped: list[int], warm: bool
 ) -> None:
     c, token, trials = participant(harness)
-    body = prediction(trials[1], 3)
-    results = submit_all(harness, writer, token, [body] * 12)
+    body = prediction(trials[1], 2)
+    others = [prediction(trials[1], step) for step in (0, 1)]
+    results = submit_all(harness, writer, token, [body] * 12 + others, warm=warm)[:12]
+    # grouped: the first copy and the two others stored together, the 11 other copies refused
+    # there and answered by the full path
+    assert grouped == ([3] if warm else [0])
     assert all(isinstance(r, store.Ack) for r in results)
     assert len(set(results)) == 1
-    assert count(harness, Prediction) == 1
+    assert count(harness, Prediction) == 3
     # a later retry over HTTP (the app's own writer) answers byte for byte the same
     r = c.post("/api/predictions", json=body)
     assert r.status_code == 200 and r.json() == results[0].as_dict()
-    assert count(harness, Prediction) == 1 and count(harness, SubmissionConflict) == 0
+    assert count(harness, Prediction) == 3 and count(harness, SubmissionConflict) == 0
 
 
 def test_failed_commit_acknowledges_nothing_and_a_retry_stores_once(
