@@ -381,13 +381,14 @@ def report(name: str, runs: list[BackendRun], args: argparse.Namespace) -> list[
     max_rate = median([r.max_rate for r in runs])
     max_base = median([r.max_baseline for r in runs])
     ratios = [r.max_rate / r.max_baseline for r in runs if r.max_baseline]
+    p99s = [r.human[max(args.participants)].pct(99) for r in runs]
     lines += [
         "",
         f"max sustained predictions/s: {max_rate:.0f}; no-op baseline: {max_base:.0f}/s; "
-        f"ratio {median(ratios):.2f} (target >= 0.5)",
-        f"p99 at {max(args.participants)} participants: "
-        f"{median([r.human[max(args.participants)].pct(99) for r in runs]):.1f} ms "
-        "(target < 100 ms)",
+        f"ratio {median(ratios):.2f} (target >= 0.5; each run: "
+        f"{', '.join(f'{r:.2f}' for r in ratios)})",
+        f"p99 at {max(args.participants)} participants: {median(p99s):.1f} ms "
+        f"(target < 100 ms; each run: {', '.join(f'{p:.1f}' for p in p99s)})",
         "",
     ]
     return lines
