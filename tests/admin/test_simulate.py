@@ -1,4 +1,5 @@
-"""The simulator drives a real uvicorn over HTTP; with the model observer, Err.h agrees with err_p.
+"""The simulator drives a real uvicorn over HTTP; with the model observer, Err.h agrees with err_p
+(within 4 standard errors).
 
 err_p = -V(s0) counts the expected errors over EVERY step, so it is compared with errors over all
 steps; the paper's Err.h drops the first response, so it is compared with err_p minus the model's
@@ -17,14 +18,18 @@ from server import simulate
 from tests.admin.conftest import BEARER, ThreadServer
 
 N = 40
+# The server draws each session's trajectories from a fresh random seed, so these are statistical
+# comparisons. At 3 SE the four of them failed a correct simulator about 1% of runs; at 4 SE about
+# 0.03%. The SE here is about 0.07 errors per session, so a bias of 0.3 errors still fails.
+K = 4
 
 
-def within_3se(residuals: list[float]) -> tuple[bool, float, float]:
+def within_k_se(residuals: list[float]) -> tuple[bool, float, float]:
     n = len(residuals)
     m = sum(residuals) / n
     sd = math.sqrt(sum((r - m) ** 2 for r in residuals) / (n - 1))
     se = sd / math.sqrt(n)
-    return abs(m) <= max(3 * se, 1e-9), m, se
+    return abs(m) <= max(K * se, 1e-9), m, se
 
 
 def test_model_observer_matches_err_p(live_app: Callable[..., ThreadServer]) -> None:
@@ -66,16 +71,16 @@ def test_model_observer_matches_err_p(live_app: Callable[..., ThreadServer]) -> 
         if p["step"] != 0:
             counted[p["policy"]][p["session_id"]] += wrong
     for policy in ("mdp_s", "mdp_b", "pred_action"):
-        ok, m, se = within_3se(list(all_steps[policy].values()))
+        ok, m, se = within_k_se(list(all_steps[policy].values()))
         assert len(all_steps[policy]) == N
-        assert ok, f"{policy}: mean residual {m:.3f} vs 3 SE {3 * se:.3f} (all steps)"
-    ok, m, se = within_3se(list(counted["mdp_s"].values()))
-    assert ok, f"mdp_s: mean residual {m:.3f} vs 3 SE {3 * se:.3f} (first step excluded)"
+        assert ok, f"{policy}: mean residual {m:.3f} vs {K} SE {K * se:.3f} (all steps)"
+    ok, m, se = within_k_se(list(counted["mdp_s"].values()))
+    assert ok, f"mdp_s: mean residual {m:.3f} vs {K} SE {K * se:.3f} (first step excluded)"
     # The analysis page's ⊕ row says the same for mdp_s (one ordering-free policy).
     cat = next(r for r in analysis["table1"] if r["policy"] == "mdp_s" and r["maze"] == "⊕")
     assert cat["n"] == N
     se_h = cat["err_h_sd"] / math.sqrt(cat["n"])
-    assert abs(cat["err_h"] - cat["err_p_counted"]) <= 3 * se_h, cat
+    assert abs(cat["err_h"] - cat["err_p_counted"]) <= K * se_h, cat
 
 
 def test_other_observers_run(live_app: Callable[..., ThreadServer]) -> None:
