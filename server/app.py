@@ -24,7 +24,7 @@ from server.routes import admin, admin_api, pages, participant
 from server.runtime import build_runtime, solve_all
 from server.settings import Settings
 from server.study_config import LoadedConfig, load_config
-from server.writer import Writer
+from server.writer import CommitFailed, Writer
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +90,15 @@ def _install_error_handlers(app: FastAPI) -> None:
             content["missing"] = exc.missing
         return JSONResponse(content, status_code=exc.status_code)
 
+    @app.exception_handler(CommitFailed)
+    async def _commit_failed(_request: Request, _exc: CommitFailed) -> JSONResponse:
+        # Nothing of the batch was acknowledged: the client's outbox sends it again (same ids).
+        return JSONResponse(
+            {"detail": "not stored (database error): send it again"},
+            status_code=503,
+            headers={"Cache-Control": "no-store"},
+        )
+
     @app.exception_handler(RequestValidationError)
     async def _validation_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = [
@@ -115,7 +124,7 @@ def _add_routers(app: FastAPI) -> None:
 def _add_middleware(app: FastAPI, settings: Settings) -> None:
     """Middleware, outermost last. The hardening engineer adds server/middleware.py here."""
     # ---- middleware (server/middleware.py) goes below this line ----
-    middleware.install(app, debug=settings.debug, serialize_writes=settings.is_sqlite)
+    middleware.install(app, debug=settings.debug)
 
 
 def create_app(settings: Settings) -> FastAPI:
@@ -146,7 +155,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.state.engine = engine
     app.state.sessionmaker = write_sessions
     app.state.read_sessionmaker = read_sessions
-    app.state.writer = Writer(engine)  # POST /api/predictions: group commit (server/writer.py)
+    app.state.writer = Writer(engine)  # every participant write: group commit (server/writer.py)
     app.state.hot_cache = store.HotPathCache()
     app.state.loaded_config = loaded
     app.state.templates = Jinja2Templates(directory=str(settings.templates_dir))

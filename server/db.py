@@ -66,10 +66,12 @@ _CREATE_TABLES_LOCK = 7_099_999
 def create_tables(engine: Engine) -> None:
     """Create every table of server.models that does not exist yet (no migrations).
 
-    On PostgreSQL several workers start at once; without the lock two of them can both see a
-    table missing and the second CREATE fails (a duplicate in pg_type), killing that worker.
+    Several workers start at once. Without a lock two of them can both see a table missing and
+    the second CREATE fails, killing that worker: PostgreSQL takes an advisory lock, SQLite the
+    write lock up front (BEGIN IMMEDIATE: a deferred transaction that read first could not wait
+    for it, it would fail at once with "database is locked").
     """
-    with engine.begin() as conn:
+    with engine.execution_options(**{BEGIN_IMMEDIATE: True}).begin() as conn:
         if conn.dialect.name == "postgresql":
             conn.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": _CREATE_TABLES_LOCK})
         Base.metadata.create_all(conn)

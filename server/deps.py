@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, Request
 from sqlalchemy.orm import Session
 
 from server import store
@@ -42,15 +42,9 @@ RuntimeDep = Annotated[StudyRuntime, Depends(get_runtime)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
-def get_participant(request: Request, db: SessionDep, runtime: RuntimeDep) -> StudySession:
-    """The session of the pl_session cookie (looked up by its SHA-256), else 401."""
-    token = request.cookies.get(COOKIE_NAME)
-    sess = store.session_by_token(db, token) if token else None
-    if sess is None or sess.participant.study_id != runtime.study_id:
-        raise HTTPException(
-            status_code=401, detail="no valid study session: open the study link again"
-        )
-    return sess
+def get_participant(request: Request, db: ReadSessionDep, runtime: RuntimeDep) -> StudySession:
+    """The session of the pl_session cookie, for reads (writes look it up in their operation)."""
+    return store.participant_session(db, runtime, request.cookies.get(COOKIE_NAME))
 
 
 ParticipantDep = Annotated[StudySession, Depends(get_participant)]

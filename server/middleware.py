@@ -6,7 +6,6 @@ holds for chunked uploads that carry no Content-Length.
 
 from __future__ import annotations
 
-import asyncio
 import json
 from typing import Any
 
@@ -155,50 +154,6 @@ class BodyLimitMiddleware:
             await _send_status(send, 413, too_large_detail)
 
 
-class WriteGateMiddleware:
-    """On SQLite, lets one database-touching request at a time into the app, in arrival order.
-
-    SQLite has one writer, and every participant call writes (last_seen_at). Left alone, the
-    threadpool's 40 threads all wait in SQLite's busy handler, which sleeps and polls: under load
-    the lock holder starves for the GIL, latency explodes and requests fail with "database is
-    locked" after the busy timeout (measured: docs/benchmarks.md, Load). A FIFO asyncio semaphore
-    in front queues them in the event loop instead, where waiting costs nothing. Static files,
-    /healthz and admin reads (exports run on read sessions) pass freely.
-    """
-
-    def __init__(
-        self, app: ASGIApp, *, concurrency: int = 1, bypass: tuple[tuple[str, str], ...] = ()
-    ) -> None:
-        self.app = app
-        self.concurrency = concurrency
-        # (method, path) pairs whose database work is serialised elsewhere (server/writer.py).
-        self.bypass = bypass
-        # One semaphore per event loop: uvicorn runs one, but tests may drive an app from several.
-        self._gates: dict[asyncio.AbstractEventLoop, asyncio.Semaphore] = {}
-
-    @staticmethod
-    def exempt(scope: Scope) -> bool:
-        path = str(scope.get("path", ""))
-        if path.startswith(("/static/", "/healthz")):
-            return True
-        return scope.get("method") in ("GET", "HEAD") and path.startswith(("/admin", "/api/admin"))
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if (
-            scope["type"] != "http"
-            or self.exempt(scope)
-            or (scope.get("method"), scope.get("path")) in self.bypass
-        ):
-            await self.app(scope, receive, send)
-            return
-        loop = asyncio.get_running_loop()
-        gate = self._gates.get(loop)
-        if gate is None:
-            gate = self._gates[loop] = asyncio.Semaphore(self.concurrency)
-        async with gate:
-            await self.app(scope, receive, send)
-
-
 ops_router = APIRouter(include_in_schema=False)
 
 
@@ -218,21 +173,8 @@ async def healthz_post(request: Request) -> dict[str, str]:
     return {"status": "ok"}
 
 
-def install(
-    app: FastAPI,
-    *,
-    debug: bool = False,
-    max_body_bytes: int = MAX_BODY_BYTES,
-    serialize_writes: bool = False,
-) -> None:
-    """Adds the middlewares (headers outermost, so a 413 carries them too) and /healthz.
-
-    serialize_writes: the SQLite write gate (WriteGateMiddleware), innermost, so that a request
-    refused by the body limit never queues.
-    """
-    if serialize_writes:
-        # Predictions go through the group-commit writer, which is a single writer already.
-        app.add_middleware(WriteGateMiddleware, bypass=(("POST", "/api/predictions"),))
+def install(app: FastAPI, *, debug: bool = False, max_body_bytes: int = MAX_BODY_BYTES) -> None:
+    """Adds the middlewares (headers outermost, so a 413 carries them too) and /healthz."""
     app.add_middleware(BodyLimitMiddleware, max_bytes=max_body_bytes)
     app.add_middleware(SecurityHeadersMiddleware, debug=debug)
     app.include_router(ops_router)

@@ -1,7 +1,9 @@
 """Every participant-side SQL statement. Routes call these; nothing else does.
 
-Writes are one transaction per request, except predictions: those are operations that
-server/writer.py commits in batches (group commit), each inside its own savepoint. Idempotency: a
+Every write runs as an operation of server/writer.py, which commits them in batches (group
+commit): predictions as PredictionOp (Core, the DBAPI cursor), the others as ORM functions of a
+Session that works inside its own savepoint (writer.session_op). Reads use read sessions.
+Idempotency: a
 stored row with the same client_id and the same payload hash is answered with its original
 acknowledgement; any other row under the same client_id or natural key is a conflict (409, the
 refused payload kept in submission_conflicts). The UNIQUE constraints are the final guard: an
@@ -81,6 +83,10 @@ class Conflict(StoreError):
     """409: another payload is stored under this key (the refused one is kept)."""
 
     status_code = 409
+
+
+class Unauthorized(StoreError):
+    status_code = 401
 
 
 class Forbidden(StoreError):
@@ -181,6 +187,14 @@ def session_by_token(db: Session, token: str) -> StudySession | None:
         .options(joinedload(StudySession.participant), joinedload(StudySession.assignment))
         .where(StudySession.token_hash == hash_token(token))
     ).one_or_none()
+
+
+def participant_session(db: Session, runtime: StudyRuntime, token: str | None) -> StudySession:
+    """The session of a pl_session cookie (looked up by its SHA-256) in this study, else 401."""
+    sess = session_by_token(db, token) if token else None
+    if sess is None or sess.participant.study_id != runtime.study_id:
+        raise Unauthorized("no valid study session: open the study link again")
+    return sess
 
 
 def touch(sess: StudySession) -> None:
@@ -449,8 +463,7 @@ def session_state(
         for t in trajectories
     ]
     total = sum(len(t.actions) for t in trajectories)
-    touch(sess)
-    db.commit()
+    # No touch here: this is a read (a read session); GET / and every write keep last_seen_at.
     return {
         "session_id": sess.public_id,
         "status": sess.status,
@@ -623,10 +636,6 @@ _participants = cast(Table, Participant.__table__)
 _trajectories_t = cast(Table, Trajectory.__table__)
 _predictions = cast(Table, Prediction.__table__)
 _conflicts = cast(Table, SubmissionConflict.__table__)
-
-
-class Unauthorized(StoreError):
-    status_code = 401
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ from collections.abc import Callable
 from typing import Any, TypeVar
 
 from sqlalchemy import Connection, Engine
+from sqlalchemy.orm import Session
 
 from server import dbapi
 from server.db import BEGIN_IMMEDIATE
@@ -36,6 +37,29 @@ _Item = tuple[Op, asyncio.AbstractEventLoop, "asyncio.Future[Any]"]
 # (future, result, exception): what one operation came to, and the loop its future belongs to
 _Outcome = tuple["asyncio.Future[Any]", Any, BaseException | None]
 _LoopOutcome = tuple[asyncio.AbstractEventLoop, "asyncio.Future[Any]", Any, BaseException | None]
+
+
+def session_op(
+    fn: Callable[[Session], T], *, keep_on: tuple[type[Exception], ...] = ()
+) -> Callable[[Connection], T | Exception]:
+    """An operation running fn(Session) on the writer's connection, for the ORM-shaped writes.
+
+    The Session works inside its own SAVEPOINT (join_transaction_mode="create_savepoint"): its
+    commit() releases it, so what fn committed joins the batch's transaction, and what it had not
+    committed is rolled back when it closes. An exception of a `keep_on` type is returned, not
+    raised, so what fn committed before raising it (a 409's submission_conflicts row) stays.
+    """
+
+    def op(conn: Connection) -> T | Exception:
+        with Session(
+            bind=conn, join_transaction_mode="create_savepoint", expire_on_commit=False
+        ) as db:
+            try:
+                return fn(db)
+            except keep_on as exc:
+                return exc
+
+    return op
 
 
 class CommitFailed(Exception):

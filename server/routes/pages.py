@@ -9,7 +9,8 @@ from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse, Response
 
 from server import store
-from server.deps import COOKIE_NAME, RuntimeDep, SessionDep
+from server.deps import COOKIE_NAME, RuntimeDep
+from server.writer import session_op
 
 router = APIRouter(tags=["pages"])
 
@@ -35,8 +36,11 @@ def _message_page(status: int, message: str) -> HTMLResponse:
 
 
 @router.get("/", response_class=HTMLResponse)
-def entry(request: Request, db: SessionDep, runtime: RuntimeDep) -> Response:
-    """Create or resume the session of ?participant= / PROLIFIC_PID and serve the study page."""
+async def entry(request: Request, runtime: RuntimeDep) -> Response:
+    """Create or resume the session of ?participant= / PROLIFIC_PID and serve the study page.
+
+    Entry writes (a new session and its trajectories, or last_seen_at), so the writer runs it."""
+    cookie = request.cookies.get(COOKIE_NAME)
     try:
         participant = _query_id(request, "participant")
         prolific_pid = _query_id(request, "PROLIFIC_PID")
@@ -47,7 +51,12 @@ def entry(request: Request, db: SessionDep, runtime: RuntimeDep) -> Response:
             prolific_session_id=_query_id(request, "SESSION_ID"),
             user_agent=request.headers.get("user-agent"),
         )
-        sess, token = store.enter(db, runtime, ids, request.cookies.get(COOKIE_NAME))
+        op = session_op(
+            lambda db: store.enter(db, runtime, ids, cookie)[1], keep_on=(store.StoreError,)
+        )
+        token = await request.app.state.writer.submit(op)
+        if isinstance(token, store.StoreError):
+            raise token
     except store.StoreError as e:
         return _message_page(e.status_code if e.status_code != 422 else 400, e.message)
     response = request.app.state.templates.TemplateResponse(

@@ -1,12 +1,22 @@
-"""The participant API of docs/api.md: session state, every write; identity = cookie."""
+"""The participant API of docs/api.md: session state, every write; identity = cookie.
+
+Every write goes through the group-commit writer (server/writer.py): the handler only waits, in
+the event loop, for the batch holding its operation to be committed, and the acknowledgement is
+sent after that COMMIT. One writer per process means SQLite's write lock is never fought over.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TypeVar
+
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
+from sqlalchemy.orm import Session
 
 from server import store
-from server.deps import COOKIE_NAME, ParticipantDep, RuntimeDep, SessionDep
+from server.deps import COOKIE_NAME, ParticipantDep, ReadSessionDep, RuntimeDep
+from server.models import StudySession
 from server.schemas import (
     CompleteIn,
     ConsentIn,
@@ -16,28 +26,47 @@ from server.schemas import (
     QuestionnaireIn,
     parse_json_body,
 )
-from server.writer import CommitFailed, Writer
+from server.writer import Writer, session_op
 
 router = APIRouter(prefix="/api", tags=["participant"])
 
+T = TypeVar("T")
+NO_STORE = {"Cache-Control": "no-store"}
+
 
 def _ack(ack: store.Ack) -> JSONResponse:
-    return JSONResponse(ack.as_dict(), headers={"Cache-Control": "no-store"})
+    return JSONResponse(ack.as_dict(), headers=NO_STORE)
+
+
+async def write(request: Request, fn: Callable[[Session, StudySession], T]) -> T:
+    """fn(db, the cookie's session) run by the writer; its StoreError raised here, after the
+    commit (so a 409's submission_conflicts row is kept). CommitFailed becomes a 503."""
+    token = request.cookies.get(COOKIE_NAME)
+    runtime = request.app.state.runtime
+
+    def run(db: Session) -> T:
+        return fn(db, store.participant_session(db, runtime, token))
+
+    writer: Writer = request.app.state.writer
+    result = await writer.submit(session_op(run, keep_on=(store.StoreError,)))
+    if isinstance(result, store.StoreError):
+        raise result
+    return result  # type: ignore[return-value]
 
 
 @router.get("/session")
 def get_session_state(
-    request: Request, db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep
+    request: Request, db: ReadSessionDep, runtime: RuntimeDep, sess: ParticipantDep
 ) -> JSONResponse:
     """The resume state: protocol texts, every trial with the steps already stored, progress."""
     state = store.session_state(db, runtime, sess, request.app.state.hot_cache)
-    return JSONResponse(state, headers={"Cache-Control": "no-store"})
+    return JSONResponse(state, headers=NO_STORE)
 
 
 @router.post("/consent")
-def post_consent(body: ConsentIn, db: SessionDep, sess: ParticipantDep) -> JSONResponse:
+async def post_consent(body: ConsentIn, request: Request) -> JSONResponse:
     """Record consent (idempotent: the first time is kept)."""
-    return JSONResponse(store.record_consent(db, sess))
+    return JSONResponse(await write(request, store.record_consent))
 
 
 # The body is parsed by pydantic's own JSON parser (one pass in Rust) instead of a FastAPI body
@@ -52,51 +81,40 @@ PREDICTION_BODY = {
 @router.post("/predictions", openapi_extra={"requestBody": PREDICTION_BODY})
 async def post_prediction(request: Request) -> JSONResponse:
     """One arrow-key prediction; a retry gets the original acknowledgement."""
-    # Async and without SessionDep: the writer thread does the database work (group commit), and
-    # this handler only waits, in the event loop, for the batch holding its row to be committed.
     body = parse_json_body(PredictionIn, await request.body())
     token = request.cookies.get(COOKIE_NAME)
     if not token:
         raise store.Unauthorized("no valid study session: open the study link again")
     state = request.app.state
     writer: Writer = state.writer
-    try:
-        op = store.prediction_op(state.runtime, state.hot_cache, token, body)
-        result = await writer.submit(op)
-    except CommitFailed:
-        return JSONResponse(
-            {"detail": "not stored (database error): send it again"},
-            status_code=503,
-            headers={"Cache-Control": "no-store"},
-        )
+    result = await writer.submit(store.prediction_op(state.runtime, state.hot_cache, token, body))
     if isinstance(result, store.StoreError):
         raise result
     return _ack(result)
 
 
 @router.post("/events")
-def post_event(body: EventIn, db: SessionDep, sess: ParticipantDep) -> JSONResponse:
+async def post_event(body: EventIn, request: Request) -> JSONResponse:
     """A page event (blur, visibility, fullscreen, reload, early press, offline)."""
-    return _ack(store.record_event(db, sess, body))
+    return _ack(await write(request, lambda db, sess: store.record_event(db, sess, body)))
 
 
 @router.post("/questionnaire")
-def post_questionnaire(body: QuestionnaireIn, db: SessionDep, sess: ParticipantDep) -> JSONResponse:
+async def post_questionnaire(body: QuestionnaireIn, request: Request) -> JSONResponse:
     """The 3-item Likert questionnaire after a block."""
-    return _ack(store.record_questionnaire(db, sess, body))
+    return _ack(await write(request, lambda db, sess: store.record_questionnaire(db, sess, body)))
 
 
 @router.post("/final")
-def post_final(
-    body: FinalIn, db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep
-) -> JSONResponse:
+async def post_final(body: FinalIn, request: Request) -> JSONResponse:
     """Age, gender and the two rankings of the robots."""
-    return _ack(store.record_final(db, runtime, sess, body))
+    runtime = request.app.state.runtime
+    return _ack(await write(request, lambda db, sess: store.record_final(db, runtime, sess, body)))
 
 
 @router.post("/complete")
-def post_complete(
-    body: CompleteIn, db: SessionDep, runtime: RuntimeDep, sess: ParticipantDep
-) -> JSONResponse:
+async def post_complete(body: CompleteIn, request: Request) -> JSONResponse:
     """Finish: 409 listing what is missing, else the completion code and redirect URL."""
-    return JSONResponse(store.complete(db, runtime, sess), headers={"Cache-Control": "no-store"})
+    runtime = request.app.state.runtime
+    done = await write(request, lambda db, sess: store.complete(db, runtime, sess))
+    return JSONResponse(done, headers=NO_STORE)

@@ -1,6 +1,5 @@
 """The middlewares on a bare app: headers always, 413 by Content-Length and by counting chunks."""
 
-import asyncio
 from collections.abc import AsyncIterator
 from typing import Any
 
@@ -134,32 +133,3 @@ def test_invalid_content_length_is_refused() -> None:
     response = call(app, "POST", "/raw", content=b"abc", headers=headers)
     assert response.status_code == 400
     assert stored == []
-
-
-def test_write_gate_lets_one_request_in_at_a_time() -> None:
-    inside = 0
-    peak = 0
-
-    async def slow_app(scope: Any, receive: Any, send: Any) -> None:
-        nonlocal inside, peak
-        inside += 1
-        peak = max(peak, inside)
-        await asyncio.sleep(0.01)
-        inside -= 1
-        await send({"type": "http.response.start", "status": 200, "headers": []})
-        await send({"type": "http.response.body", "body": b""})
-
-    gate = middleware.WriteGateMiddleware(slow_app)
-
-    async def go() -> list[int]:
-        transport = httpx.ASGITransport(app=gate)
-        async with httpx.AsyncClient(transport=transport, base_url="http://t") as client:
-            writes = [client.post("/api/predictions", json={}) for _ in range(10)]
-            statics = [client.get("/static/x.js") for _ in range(5)]
-            responses = await asyncio.gather(*writes)
-            assert peak == 1
-            await asyncio.gather(*statics)
-            return [r.status_code for r in responses]
-
-    assert run_async(go) == [200] * 10
-    assert peak > 1  # the static requests were not gated
