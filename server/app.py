@@ -9,6 +9,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -47,7 +48,7 @@ def asset_version(static_dir: Path) -> str:
     return h.hexdigest()[:12]
 
 
-def telemetry_off() -> dict[str, object]:
+def telemetry_off() -> dict[str, Any]:
     """FastAPI() arguments turning its native OpenTelemetry hooks off: nothing here exports
     telemetry, and asking on every request whether a provider is configured cost about 5% of a
     request (docs/benchmarks.md, Load). Older FastAPI versions have no such hooks."""

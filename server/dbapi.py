@@ -11,11 +11,12 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, cast
 
 from sqlalchemy import Connection, Table
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import Dialect
+from sqlalchemy.sql.compiler import SQLCompiler
 from sqlalchemy.sql.expression import ClauseElement
 
 
@@ -25,8 +26,11 @@ class CompiledStatement:
     def __init__(
         self, statement: ClauseElement, dialect: Dialect, column_keys: Sequence[str] | None = None
     ) -> None:
-        compiled = statement.compile(
-            dialect=dialect, column_keys=list(column_keys) if column_keys else None
+        compiled = cast(
+            SQLCompiler,
+            statement.compile(
+                dialect=dialect, column_keys=list(column_keys) if column_keys else None
+            ),
         )
         self.sql = compiled.string
         self._pipelined = dialect.driver == "psycopg"
@@ -72,7 +76,7 @@ class CompiledStatement:
         return [self.execute(cursor, r).rowcount == 1 for r in rows]
 
 
-def insert_or_ignore(dialect: Dialect, table: Table) -> ClauseElement:
+def insert_or_ignore(dialect: Dialect, table: Table) -> Any:
     """INSERT ... ON CONFLICT DO NOTHING: a row refused by any UNIQUE constraint is skipped, and
     the cursor's rowcount is 0 instead of an IntegrityError."""
     module = postgresql if dialect.name == "postgresql" else sqlite

@@ -84,8 +84,8 @@ def status_data(
         status = s["stored_status"]
         if status == "in_progress" and admin_store.is_abandoned(s["last_seen_at"], now, minutes):
             status = "abandoned"
-        order = ">".join(s["policy_order"]) if s["policy_order"] else "(none)"
-        by_order.setdefault(order, Counter())[status] += 1
+        order_name = ">".join(s["policy_order"]) if s["policy_order"] else "(none)"
+        by_order.setdefault(order_name, Counter())[status] += 1
         f = flags.get(s["session_id"], {})
         out_sessions.append(
             {
@@ -94,7 +94,7 @@ def status_data(
                 "prolific_pid": s["prolific_pid"],
                 "study": s["study"],
                 "status": status,
-                "policy_order": order,
+                "policy_order": order_name,
                 "current_block": s["current_block"],
                 "current_maze": s["current_maze"],
                 "current_step": s["current_step"],

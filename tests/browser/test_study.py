@@ -9,6 +9,7 @@ from typing import Any
 
 import pytest
 
+from tests.browser.conftest import SHORT_CONFIG
 from tests.browser.driver import (
     AWAITING,
     MAZE,
@@ -307,4 +308,80 @@ def test_arrow_keys_never_scroll_repeat_ignored_early_press_logged(
         (session_pk,),
     )
     assert [r["step"] for r in early] == [third.step]
+    assert not page.js_errors
+
+
+@pytest.fixture
+def fullscreen_redirect_server(live_servers: Any, tmp_path_factory: Any) -> Any:
+    """short.toml with full screen offered and a Prolific-style completion redirect."""
+    text = SHORT_CONFIG.read_text()
+    for old, new in (
+        ("fullscreen = false", "fullscreen = true"),
+        ('completion_redirect = ""', f'completion_redirect = "{REDIRECT_BASE}?cc={{code}}"'),
+    ):
+        assert old in text, old
+        text = text.replace(old, new)
+    config = tmp_path_factory.mktemp("configs") / "short-fullscreen-redirect.toml"
+    config.write_text(text)
+    return live_servers(config)
+
+
+REDIRECT_BASE = "https://panel.example.org/complete"
+
+
+def test_page_events_are_logged_and_completion_redirects(
+    page: Any, fullscreen_redirect_server: Any
+) -> None:
+    """Full screen entered and left, blur/focus and hidden/visible are stored as page events;
+    after completion the page sends the participant on to the redirect URL with the code."""
+    server = fullscreen_redirect_server
+    landed: list[str] = []
+
+    def panel(route: Any) -> None:
+        landed.append(route.request.url)
+        route.fulfill(status=200, content_type="text/html", body="<p>back at the panel</p>")
+
+    page.route(f"{REDIRECT_BASE}*", panel)
+    pid = participant("events")
+    open_study(page, server, pid)
+    page.click("[data-testid=fullscreen]")
+    page.wait_for_function("() => document.fullscreenElement !== null")
+    page.evaluate("() => document.exitFullscreen()")
+    page.wait_for_function("() => document.fullscreenElement === null")
+    # Headless Chromium never loses focus or visibility by itself: the browser's own events are
+    # dispatched, and the page must log each of them.
+    page.evaluate(
+        """() => {
+        window.dispatchEvent(new Event('blur'));
+        window.dispatchEvent(new Event('focus'));
+        for (const state of ['hidden', 'visible']) {
+          Object.defineProperty(document, 'visibilityState', {value: state, configurable: true});
+          document.dispatchEvent(new Event('visibilitychange'));
+        }
+      }"""
+    )
+    driver = Driver(page)
+    assert driver.run_until() == "complete"
+    code = page.text_content("[data-testid=complete]").strip()
+    assert page.get_attribute("[data-testid=redirect]", "href") == f"{REDIRECT_BASE}?cc={code}"
+    page.wait_for_url(f"{REDIRECT_BASE}?cc={code}", timeout=15_000)
+    assert landed == [f"{REDIRECT_BASE}?cc={code}"]
+    kinds = [
+        r["kind"]
+        for r in server.query(
+            "SELECT kind FROM page_events WHERE session_id = ? ORDER BY id",
+            (server.session_pk(pid),),
+        )
+    ]
+    for kind in (
+        "fullscreen_enter",
+        "fullscreen_exit",
+        "blur",
+        "focus",
+        "visibility_hidden",
+        "visibility_visible",
+    ):
+        assert kind in kinds, (kind, kinds)
+    assert kinds.index("fullscreen_enter") < kinds.index("fullscreen_exit")
+    assert kinds.index("visibility_hidden") < kinds.index("visibility_visible")
     assert not page.js_errors
