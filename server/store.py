@@ -795,16 +795,25 @@ def _hot_target(
     )
 
 
-def _hot_touch(conn: Connection, cache: HotPathCache, target: HotTarget, now: datetime) -> None:
+def _hot_touch(
+    conn: Connection, cache: HotPathCache, targets: Iterable[HotTarget], now: datetime
+) -> None:
+    """last_seen_at = now for those sessions not touched in the last TOUCH_EVERY_S, in one UPDATE
+    (at the start of a phase every session is due at once: one statement each made a burst)."""
     # If the batch then fails to commit, this touch is lost: the next one lands TOUCH_EVERY_S later.
     clock = time.monotonic()
-    key = target.session_public_id
-    if clock - cache.touched.get(key, -TOUCH_EVERY_S) < TOUCH_EVERY_S:
+    due: dict[str, int] = {}
+    for target in targets:
+        key = target.session_public_id
+        if clock - cache.touched.get(key, -TOUCH_EVERY_S) >= TOUCH_EVERY_S:
+            due[key] = target.session_id
+    if not due:
         return
     conn.execute(
-        update(_sessions).where(_sessions.c.id == target.session_id).values(last_seen_at=now)
+        update(_sessions).where(_sessions.c.id.in_(list(due.values()))).values(last_seen_at=now)
     )
-    cache.touched[key] = clock
+    for key in due:
+        cache.touched[key] = clock
 
 
 class PredictionOp:
@@ -871,10 +880,13 @@ class PredictionOp:
         rows = [ops[i].row(target, now) for i, target in ready]
         stored = hot.insert_prediction.inserted_each(dbapi.cursor(conn), rows)
         results: list[Ack | None] = [None] * len(ops)
+        touched: dict[int, tuple[HotPathCache, list[HotTarget]]] = {}
         for (i, target), ok in zip(ready, stored, strict=True):
             if ok:
                 results[i] = Ack(ops[i].client_id, iso(now))
-                _hot_touch(conn, ops[i].cache, target, now)
+                touched.setdefault(id(ops[i].cache), (ops[i].cache, []))[1].append(target)
+        for cache, targets in touched.values():  # one cache, the app's, outside of tests
+            _hot_touch(conn, cache, targets, now)
         return results
 
     def __call__(self, conn: Connection) -> Ack | Conflict:
@@ -905,7 +917,7 @@ class PredictionOp:
             if result is None:
                 _check_open(sess, "prediction")
                 raise RuntimeError(f"prediction {self.client_id}: refused, yet no row holds it")
-        _hot_touch(conn, self.cache, target, now)
+        _hot_touch(conn, self.cache, [target], now)
         return result
 
     def _existing(

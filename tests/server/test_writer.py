@@ -6,14 +6,15 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Iterator
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import pytest
-from sqlalchemy import event, func, select
+from sqlalchemy import event, func, select, update
 
 from server import store
 from server.deps import COOKIE_NAME
-from server.models import Prediction, SubmissionConflict
+from server.models import Prediction, StudySession, SubmissionConflict, as_utc
 from server.schemas import PredictionIn
 from server.writer import CommitFailed, Writer
 from tests.server.conftest import Harness, new_id, prediction
@@ -190,3 +191,24 @@ def test_failed_commit_acknowledges_nothing_and_a_retry_stores_once(
     assert [r.client_id for r in retried] == [b["client_id"] for b in bodies]
     assert c.post("/api/predictions", json=bodies[0]).json() == retried[0].as_dict()
     assert count(harness, Prediction) == 3
+
+
+@pytest.mark.parametrize("warm", [False, True], ids=["full-path", "grouped"])
+def test_predictions_keep_last_seen_at_fresh(
+    harness: Harness, writer: Writer, grouped: list[int], warm: bool
+) -> None:
+    """last_seen_at feeds "abandoned": a stored prediction refreshes it (at most every 10 s)."""
+    _c, token, trials = participant(harness)
+    long_ago = datetime(2020, 1, 1, tzinfo=UTC)
+    with harness.db() as db:
+        db.execute(update(StudySession).values(last_seen_at=long_ago))
+        db.commit()
+    harness.app.state.hot_cache.touched.clear()
+    before = datetime.now(UTC)
+    bodies = [prediction(trials[1], step) for step in range(3)]
+    results = submit_all(harness, writer, token, bodies, warm=warm)
+    assert all(isinstance(r, store.Ack) for r in results)
+    assert grouped == ([3] if warm else [0])
+    with harness.db() as db:
+        seen = as_utc(db.scalars(select(StudySession.last_seen_at)).one())
+    assert seen is not None and seen >= before - timedelta(seconds=1)
