@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from typing import Annotated
+from collections.abc import Callable, Iterator
+from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, Request
+from sqlalchemy import Connection
 from sqlalchemy.orm import Session
 
 from server import store
 from server.models import StudySession
 from server.runtime import StudyRuntime
 from server.settings import Settings
+from server.writer import session_op
 
 COOKIE_NAME = "pl_session"
+T = TypeVar("T")
 
 
 def get_session(request: Request) -> Iterator[Session]:
@@ -48,3 +51,19 @@ def get_participant(request: Request, db: ReadSessionDep, runtime: RuntimeDep) -
 
 
 ParticipantDep = Annotated[StudySession, Depends(get_participant)]
+
+
+async def submit(request: Request, op: Callable[[Connection], Any]) -> Any:
+    """op run by the app's writer (group commit). A StoreError it returned is raised here, after
+    the commit, so what it wrote first (a 409's submission_conflicts row) is kept; CommitFailed
+    propagates (a 503)."""
+    result = await request.app.state.writer.submit(op)
+    if isinstance(result, store.StoreError):
+        raise result
+    return result
+
+
+async def submit_orm(request: Request, fn: Callable[[Session], T]) -> T:
+    """fn(Session) run by the app's writer, its StoreError raised after the commit (submit)."""
+    result: T = await submit(request, session_op(fn, keep_on=(store.StoreError,)))
+    return result

@@ -104,6 +104,10 @@ class StudySession(Base):
         back_populates="session", cascade="all, delete-orphan", order_by="Trajectory.id"
     )
 
+    @property
+    def consented(self) -> bool:
+        return self.consented_at is not None
+
 
 class Assignment(Base):
     """The randomisation drawn for a session, all of it from `seed`, stored before anything is

@@ -467,7 +467,7 @@ def session_state(
     return {
         "session_id": sess.public_id,
         "status": sess.status,
-        "consented": sess.consented_at is not None,
+        "consented": sess.consented,
         "protocol": {
             "title": study.title,
             "consent_html": texts.consent_html,
@@ -513,14 +513,10 @@ def _check_writable(sess: StudySession | HotSession) -> None:
 
 def _check_open(sess: StudySession | HotSession, what: str) -> None:
     """New rows (not retries of stored ones) need consent and an unfinished session."""
-    if not _consented(sess):
+    if not sess.consented:
         raise Conflict(f"consent is not recorded yet; {what} refused")
     if sess.status != "in_progress":
         raise Conflict(f"the session is {sess.status}; {what} refused")
-
-
-def _consented(sess: StudySession | HotSession) -> bool:
-    return sess.consented if isinstance(sess, HotSession) else sess.consented_at is not None
 
 
 def _conflict(
@@ -665,7 +661,8 @@ class HotTarget:
 
 
 class HotPathCache:
-    """What the prediction path keeps in memory. Used by the writer thread only (no lock).
+    """What the prediction path keeps in memory: filled by the writer thread and by
+    GET /api/session (remember), read by the writer thread. No lock: see remember().
 
     Trajectories never change once created, so where a token's predictions for a maze go is
     cached, under the token's hash. The session's state is not: the insert itself checks, in its
@@ -836,9 +833,12 @@ class PredictionOp:
         self.payload["client_id"] = self.client_id = body.client_id.lower()
         self.payload_hash = payload_hash(self.payload)
         self.token_hash = hash_token(token)
-        self.natural_key = (
-            f"block={body.block} maze_position={body.maze_position} step={body.step}"
-        )
+
+    @property
+    def natural_key(self) -> str:
+        """For a 409 only: not built on the common path."""
+        b = self.body
+        return f"block={b.block} maze_position={b.maze_position} step={b.step}"
 
     def target(self) -> HotTarget | None:
         return self.cache.targets.get((self.token_hash, self.body.block, self.body.maze_position))
@@ -880,10 +880,11 @@ class PredictionOp:
         rows = [ops[i].row(target, now) for i, target in ready]
         stored = hot.insert_prediction.inserted_each(dbapi.cursor(conn), rows)
         results: list[Ack | None] = [None] * len(ops)
+        received_at = iso(now)
         touched: dict[int, tuple[HotPathCache, list[HotTarget]]] = {}
         for (i, target), ok in zip(ready, stored, strict=True):
             if ok:
-                results[i] = Ack(ops[i].client_id, iso(now))
+                results[i] = Ack(ops[i].client_id, received_at)
                 touched.setdefault(id(ops[i].cache), (ops[i].cache, []))[1].append(target)
         for cache, targets in touched.values():  # one cache, the app's, outside of tests
             _hot_touch(conn, cache, targets, now)
@@ -960,12 +961,6 @@ class PredictionOp:
             "409 predictions %s (session %s): %s", self.natural_key, sess.public_id, message
         )
         return Conflict(message)
-
-
-def prediction_op(
-    runtime: StudyRuntime, cache: HotPathCache, token: str, body: PredictionIn
-) -> PredictionOp:
-    return PredictionOp(runtime, cache, token, body)
 
 
 def _event_payload(row: PageEvent) -> dict[str, Any]:
@@ -1132,7 +1127,7 @@ def missing_responses(db: Session, sess: StudySession) -> dict[str, Any]:
             steps.append({"block": t.block, "maze_position": t.maze_position, "steps": todo})
     blocks = set(_questionnaire_blocks(db, sess))
     return {
-        "consent": sess.consented_at is None,
+        "consent": not sess.consented,
         "steps": steps,
         "questionnaires": [b for b in range(1, _n_blocks(sess) + 1) if b not in blocks],
         "final": not _final_done(db, sess),

@@ -180,24 +180,24 @@ class Writer:
         """
         outcomes: list[_LoopOutcome] = []
         tx = conn.begin()
-        cur = dbapi.cursor(conn) if isolated else None
         try:
             done = {} if isolated else _run_groups(conn, [op for op, _loop, _fut in live])
         except Exception:
             tx.rollback()
             return None
+        cur = dbapi.cursor(conn)
         for i, (op, loop, fut) in enumerate(live):
             if i in done:
                 outcomes.append((loop, fut, done[i], None))
                 continue
             try:
-                if cur is None:
-                    result = op(conn)
-                else:
+                if isolated:
                     with dbapi.savepoint(cur, "pl_op"):
                         result = op(conn)
+                else:
+                    result = op(conn)
             except Exception as exc:
-                if cur is None:
+                if not isolated:
                     tx.rollback()
                     return None
                 outcomes.append((loop, fut, None, exc))

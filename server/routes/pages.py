@@ -9,8 +9,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse, Response
 
 from server import store
-from server.deps import COOKIE_NAME, RuntimeDep
-from server.writer import session_op
+from server.deps import COOKIE_NAME, RuntimeDep, submit_orm
 
 router = APIRouter(tags=["pages"])
 
@@ -51,12 +50,7 @@ async def entry(request: Request, runtime: RuntimeDep) -> Response:
             prolific_session_id=_query_id(request, "SESSION_ID"),
             user_agent=request.headers.get("user-agent"),
         )
-        op = session_op(
-            lambda db: store.enter(db, runtime, ids, cookie)[1], keep_on=(store.StoreError,)
-        )
-        token = await request.app.state.writer.submit(op)
-        if isinstance(token, store.StoreError):
-            raise token
+        token = await submit_orm(request, lambda db: store.enter(db, runtime, ids, cookie)[1])
     except store.StoreError as e:
         return _message_page(e.status_code if e.status_code != 422 else 400, e.message)
     response = request.app.state.templates.TemplateResponse(

@@ -15,7 +15,14 @@ from fastapi.responses import JSONResponse
 from sqlalchemy.orm import Session
 
 from server import store
-from server.deps import COOKIE_NAME, ParticipantDep, ReadSessionDep, RuntimeDep
+from server.deps import (
+    COOKIE_NAME,
+    ParticipantDep,
+    ReadSessionDep,
+    RuntimeDep,
+    submit,
+    submit_orm,
+)
 from server.models import StudySession
 from server.schemas import (
     CompleteIn,
@@ -26,7 +33,6 @@ from server.schemas import (
     QuestionnaireIn,
     parse_json_body,
 )
-from server.writer import Writer, session_op
 
 router = APIRouter(prefix="/api", tags=["participant"])
 
@@ -39,19 +45,12 @@ def _ack(ack: store.Ack) -> JSONResponse:
 
 
 async def write(request: Request, fn: Callable[[Session, StudySession], T]) -> T:
-    """fn(db, the cookie's session) run by the writer; its StoreError raised here, after the
-    commit (so a 409's submission_conflicts row is kept). CommitFailed becomes a 503."""
+    """fn(db, the cookie's session) run by the writer (deps.submit_orm)."""
     token = request.cookies.get(COOKIE_NAME)
     runtime = request.app.state.runtime
-
-    def run(db: Session) -> T:
-        return fn(db, store.participant_session(db, runtime, token))
-
-    writer: Writer = request.app.state.writer
-    result = await writer.submit(session_op(run, keep_on=(store.StoreError,)))
-    if isinstance(result, store.StoreError):
-        raise result
-    return result  # type: ignore[return-value]
+    return await submit_orm(
+        request, lambda db: fn(db, store.participant_session(db, runtime, token))
+    )
 
 
 @router.get("/session")
@@ -86,11 +85,9 @@ async def post_prediction(request: Request) -> JSONResponse:
     if not token:
         raise store.Unauthorized("no valid study session: open the study link again")
     state = request.app.state
-    writer: Writer = state.writer
-    result = await writer.submit(store.prediction_op(state.runtime, state.hot_cache, token, body))
-    if isinstance(result, store.StoreError):
-        raise result
-    return _ack(result)
+    return _ack(
+        await submit(request, store.PredictionOp(state.runtime, state.hot_cache, token, body))
+    )
 
 
 @router.post("/events")

@@ -51,7 +51,7 @@ def submit_all(
 
     async def go() -> list[Any]:
         ops = [
-            store.prediction_op(h.runtime, cache, token, PredictionIn.model_validate(b))
+            store.PredictionOp(h.runtime, cache, token, PredictionIn.model_validate(b))
             for b in bodies
         ]
         return await asyncio.gather(*(w.submit(op) for op in ops), return_exceptions=True)
@@ -124,10 +124,10 @@ def test_one_failing_operation_leaves_the_rest_of_its_batch(
 def test_an_operation_that_raises_is_rolled_back_alone(harness: Harness, writer: Writer) -> None:
     _c, token, trials = participant(harness)
     cache = store.HotPathCache()
-    good = store.prediction_op(
+    good = store.PredictionOp(
         harness.runtime, cache, token, PredictionIn(**prediction(trials[1], 0))
     )
-    half = store.prediction_op(
+    half = store.PredictionOp(
         harness.runtime, cache, token, PredictionIn(**prediction(trials[1], 1))
     )
 
