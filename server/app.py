@@ -19,7 +19,7 @@ from fastapi.templating import Jinja2Templates
 from starlette.concurrency import run_in_threadpool
 
 from server import db as dbmod
-from server import middleware, store
+from server import middleware, predictions, store
 from server.middleware import docs_kwargs
 from server.routes import admin, admin_api, pages, participant
 from server.runtime import build_runtime, solve_all
@@ -157,7 +157,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.state.sessionmaker = write_sessions
     app.state.read_sessionmaker = read_sessions
     app.state.writer = Writer(engine)  # every participant write: group commit (server/writer.py)
-    app.state.hot_cache = store.HotPathCache()
+    app.state.hot_cache = predictions.HotPathCache()
     app.state.loaded_config = loaded
     app.state.templates = Jinja2Templates(directory=str(settings.templates_dir))
     app.state.asset_version = asset_version(settings.static_dir)

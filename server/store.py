@@ -1,13 +1,14 @@
-"""Every participant-side SQL statement. Routes call these; nothing else does.
+"""Every participant-side SQL statement but the prediction hot path's (server/predictions.py).
+Routes call these; nothing else does.
 
 Every write runs as an operation of server/writer.py, which commits them in batches (group
 commit): predictions as PredictionOp (Core, the DBAPI cursor), the others as ORM functions of a
 Session that works inside its own savepoint (writer.session_op). Reads use read sessions.
-Idempotency: a
-stored row with the same client_id and the same payload hash is answered with its original
-acknowledgement; any other row under the same client_id or natural key is a conflict (409, the
-refused payload kept in submission_conflicts). The UNIQUE constraints are the final guard: an
-IntegrityError from a concurrent retry is resolved by looking again, exactly as for a duplicate.
+Idempotency, the same for both (stored_verdict): a stored row with the same client_id and the
+same payload hash is answered with its original acknowledgement; any other row under the same
+client_id or natural key is a conflict (409, the refused payload kept in submission_conflicts).
+The UNIQUE constraints are the final guard: an IntegrityError from a concurrent retry is resolved
+by looking again, exactly as for a duplicate.
 """
 
 from __future__ import annotations
@@ -16,28 +17,20 @@ import hashlib
 import json
 import logging
 import secrets
-import time
 import uuid
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any
 
 from sqlalchemy import (
-    Connection,
-    Table,
-    bindparam,
     func,
-    insert,
-    literal_column,
     select,
     text,
-    update,
 )
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, joinedload
 
-from server import dbapi
 from server.assignment import plan
 from server.models import (
     Assignment,
@@ -54,7 +47,10 @@ from server.models import (
     utcnow,
 )
 from server.runtime import StudyRuntime
-from server.schemas import EventIn, FinalIn, PredictionIn, QuestionnaireIn
+from server.schemas import EventIn, FinalIn, QuestionnaireIn
+
+if TYPE_CHECKING:
+    from server.predictions import HotPathCache, HotSession
 
 log = logging.getLogger(__name__)
 
@@ -506,12 +502,12 @@ def session_state(
 # ---- writes ------------------------------------------------------------------------------------
 
 
-def _check_writable(sess: StudySession | HotSession) -> None:
+def check_writable(sess: StudySession | HotSession) -> None:
     if sess.status == "withdrawn":
         raise Forbidden("this session was withdrawn; nothing more is recorded")
 
 
-def _check_open(sess: StudySession | HotSession, what: str) -> None:
+def check_open(sess: StudySession | HotSession, what: str) -> None:
     """New rows (not retries of stored ones) need consent and an unfinished session."""
     if not sess.consented:
         raise Conflict(f"consent is not recorded yet; {what} refused")
@@ -544,6 +540,32 @@ def _conflict(
     return Conflict(message)
 
 
+def stored_verdict(
+    *,
+    by_client_id: Callable[[], Any],
+    by_natural_key: Callable[[], Any] | None,
+    client_id: str,
+    session_id: int,
+    submitted_hash: str,
+    stored_hash: Callable[[Any], str],
+    natural_key: str,
+) -> Ack | str | None:
+    """What a submission is, given the rows already stored (the lookups run in this order):
+    a retry (its original Ack), a conflict (the 409's message) or new (None)."""
+    row = by_client_id()
+    if row is None and by_natural_key is not None:
+        # Under READ COMMITTED a concurrent retry can commit between the two lookups, so the
+        # row found by natural key may be this very submission: compare its client_id too.
+        row = by_natural_key()
+        if row is not None and row.client_id != client_id:
+            return f"another response is already stored for {natural_key}"
+    if row is None:
+        return None
+    if row.session_id == session_id and stored_hash(row) == submitted_hash:
+        return Ack(row.client_id, iso(row.received_at))
+    return "this client_id is already stored with another payload"
+
+
 def _idempotent(
     db: Session,
     sess: StudySession,
@@ -562,34 +584,18 @@ def _idempotent(
     client_id = payload["client_id"]
 
     def existing() -> Ack | None:
-        row = by_client_id()
-        if row is None and by_natural_key is not None:
-            # Under READ COMMITTED a concurrent retry can commit between the two lookups, so the
-            # row found by natural key may be this very submission: compare its client_id too.
-            row = by_natural_key()
-            if row is not None and row.client_id != client_id:
-                raise _conflict(
-                    db,
-                    sess,
-                    endpoint,
-                    natural_key,
-                    client_id,
-                    payload,
-                    f"another response is already stored for {natural_key}",
-                )
-        if row is None:
-            return None
-        if row.session_id == sess.id and stored_hash(row) == h:
-            return Ack(row.client_id, iso(row.received_at))
-        raise _conflict(
-            db,
-            sess,
-            endpoint,
-            natural_key,
-            client_id,
-            payload,
-            "this client_id is already stored with another payload",
+        verdict = stored_verdict(
+            by_client_id=by_client_id,
+            by_natural_key=by_natural_key,
+            client_id=client_id,
+            session_id=sess.id,
+            submitted_hash=h,
+            stored_hash=stored_hash,
+            natural_key=natural_key,
         )
+        if isinstance(verdict, str):
+            raise _conflict(db, sess, endpoint, natural_key, client_id, payload, verdict)
+        return verdict
 
     ack = existing()
     if ack is not None:
@@ -613,354 +619,12 @@ def _idempotent(
 
 
 def record_consent(db: Session, sess: StudySession) -> dict[str, str]:
-    _check_writable(sess)
+    check_writable(sess)
     if sess.consented_at is None:
         sess.consented_at = utcnow()
     touch(sess)
     db.commit()
     return {"consented_at": iso(sess.consented_at)}
-
-
-# ---- the prediction hot path (run by server/writer.py, one batch per transaction) ---------------
-
-# last_seen_at only feeds "abandoned" (minutes) and the admin's lists: 10 s of grain is plenty, and
-# it spares one UPDATE per prediction.
-TOUCH_EVERY_S = 10.0
-
-_sessions = cast(Table, StudySession.__table__)
-_participants = cast(Table, Participant.__table__)
-_trajectories_t = cast(Table, Trajectory.__table__)
-_predictions = cast(Table, Prediction.__table__)
-_conflicts = cast(Table, SubmissionConflict.__table__)
-
-
-@dataclass(frozen=True)
-class HotSession:
-    """The columns of a session the prediction path checks when a row is refused."""
-
-    id: int
-    public_id: str
-    status: str
-    consented: bool
-
-
-@dataclass(frozen=True)
-class CachedTrajectory:
-    id: int
-    cells: tuple[str, ...]
-    actions: tuple[str, ...]
-
-
-@dataclass(frozen=True)
-class HotTarget:
-    """Where a session's predictions for one maze go: found once, then kept in memory."""
-
-    session_id: int
-    session_public_id: str
-    trajectory: CachedTrajectory
-
-
-class HotPathCache:
-    """What the prediction path keeps in memory: filled by the writer thread and by
-    GET /api/session (remember), read by the writer thread. No lock: see remember().
-
-    Trajectories never change once created, so where a token's predictions for a maze go is
-    cached, under the token's hash. The session's state is not: the insert itself checks, in its
-    WHERE, that the session still has this token and is open (a withdrawal or a completion counts
-    from the next request), and a refused row takes the full path. The integer ids are only used
-    together with the token, so an id SQLite hands out again after a deletion cannot match.
-    """
-
-    MAX_TARGETS = 200_000
-
-    def __init__(self) -> None:
-        self.targets: dict[tuple[str, int, int], HotTarget] = {}
-        self.touched: dict[str, float] = {}  # session public id -> monotonic time of last touch
-
-    def remember(
-        self,
-        token_hash: str,
-        session_id: int,
-        session_public_id: str,
-        trajectories: Iterable[tuple[int, int, int, Sequence[str], Sequence[str]]],
-    ) -> None:
-        """Where each maze's predictions go, from (id, block, maze_position, cells, actions) rows.
-
-        Also called by GET /api/session, which reads them anyway, from the request's thread: each
-        dict assignment is atomic, so the writer thread sees a whole entry or none.
-        """
-        if len(self.targets) >= self.MAX_TARGETS:
-            self.targets.clear()
-        for traj_id, block, position, cells, actions in trajectories:
-            trajectory = CachedTrajectory(traj_id, tuple(cells), tuple(actions))
-            self.targets[(token_hash, block, position)] = HotTarget(
-                session_id, session_public_id, trajectory
-            )
-
-
-_SELECT_HOT_SESSION = (
-    select(
-        _sessions.c.id,
-        _sessions.c.public_id,
-        _sessions.c.status,
-        _sessions.c.consented_at.is_not(None),
-    )
-    .join(_participants, _participants.c.id == _sessions.c.participant_id)
-    .where(
-        _sessions.c.token_hash == bindparam("token_hash"),
-        _participants.c.study_id == bindparam("study_id"),
-    )
-)
-# Every column but session_id comes from the request; session_id is the session's own, and the
-# row is inserted only while that session has this token, consent and status in_progress.
-_PREDICTION_VALUES = (
-    "client_id", "trajectory_id", "step", "cell", "predicted_action", "robot_action", "correct",
-    "rt_ms", "onset_ts", "key_ts", "time_origin", "early_presses", "payload_hash", "received_at",
-)  # fmt: skip
-
-
-def _insert_prediction(dialect: Any) -> Any:
-    """INSERT INTO predictions (...) SELECT :values..., sessions.id FROM sessions WHERE the session
-    is this token's and open, skipping a row a UNIQUE constraint refuses (ON CONFLICT DO NOTHING)
-    instead of raising: on PostgreSQL an error would abort the transaction, so every insert would
-    need a savepoint, two more round trips. rowcount 1: stored; 0: take the full path."""
-    s = _sessions.c
-    values = [bindparam(name, type_=_predictions.c[name].type) for name in _PREDICTION_VALUES]
-    rows = select(*values, s.id).where(
-        s.id == bindparam("target_session_id"),
-        s.token_hash == bindparam("token_hash"),
-        s.status == literal_column("'in_progress'"),
-        s.consented_at.is_not(None),
-    )
-    statement = dbapi.insert_or_ignore(dialect, _predictions).from_select(
-        [*_PREDICTION_VALUES, "session_id"], rows
-    )
-    # PostgreSQL runs a batch's rows as one pipelined executemany, whose RETURNING says which
-    # were stored (dbapi.CompiledStatement.inserted_each).
-    return statement.returning(_predictions.c.id) if dialect.name == "postgresql" else statement
-
-
-@dataclass(frozen=True)
-class _HotStatements:
-    """The statements of the prediction path, compiled once per dialect (server/dbapi.py)."""
-
-    select_session: dbapi.CompiledStatement
-    insert_prediction: dbapi.CompiledStatement
-
-
-_hot_statements_by_dialect: dict[tuple[str, str], _HotStatements] = {}
-
-
-def _hot_statements(conn: Connection) -> _HotStatements:
-    key = (conn.dialect.name, conn.dialect.driver)
-    hot = _hot_statements_by_dialect.get(key)
-    if hot is None:
-        hot = _hot_statements_by_dialect[key] = _HotStatements(
-            dbapi.CompiledStatement(_SELECT_HOT_SESSION, conn.dialect),
-            dbapi.CompiledStatement(_insert_prediction(conn.dialect), conn.dialect),
-        )
-    return hot
-
-
-def _hot_session(
-    cur: Any, hot: _HotStatements, runtime: StudyRuntime, token_hash: str
-) -> HotSession:
-    values = {"token_hash": token_hash, "study_id": runtime.study_id}
-    row = hot.select_session.execute(cur, values).fetchone()
-    if row is None:
-        raise Unauthorized("no valid study session: open the study link again")
-    session_id, public_id, status, consented = row
-    return HotSession(session_id, public_id, status, bool(consented))
-
-
-def _hot_target(
-    conn: Connection, cache: HotPathCache, sess: HotSession, token_hash: str, body: PredictionIn
-) -> HotTarget:
-    """The maze's target, after caching every maze of the session (one query, not one per maze)."""
-    t = _trajectories_t.c
-    rows = conn.execute(
-        select(t.id, t.block, t.maze_position, t.cells, t.actions).where(t.session_id == sess.id)
-    ).all()
-    cache.remember(token_hash, sess.id, sess.public_id, rows)
-    target = cache.targets.get((token_hash, body.block, body.maze_position))
-    if target is not None:
-        return target
-    if all(row.block != body.block for row in rows):
-        raise FieldError("block", f"block {body.block} is not a block of this session")
-    raise FieldError(
-        "maze_position", f"block {body.block} has no maze at position {body.maze_position}"
-    )
-
-
-def _hot_touch(
-    conn: Connection, cache: HotPathCache, targets: Iterable[HotTarget], now: datetime
-) -> None:
-    """last_seen_at = now for those sessions not touched in the last TOUCH_EVERY_S, in one UPDATE
-    (at the start of a phase every session is due at once: one statement each made a burst)."""
-    # If the batch then fails to commit, this touch is lost: the next one lands TOUCH_EVERY_S later.
-    clock = time.monotonic()
-    due: dict[str, int] = {}
-    for target in targets:
-        key = target.session_public_id
-        if clock - cache.touched.get(key, -TOUCH_EVERY_S) >= TOUCH_EVERY_S:
-            due[key] = target.session_id
-    if not due:
-        return
-    conn.execute(
-        update(_sessions).where(_sessions.c.id.in_(list(due.values()))).values(last_seen_at=now)
-    )
-    for key in due:
-        cache.touched[key] = clock
-
-
-class PredictionOp:
-    """POST /api/predictions as a writer operation: Ack, or a Conflict to answer with (its
-    submission_conflicts row is written, so it is returned, not raised: raising would roll it back).
-    401/403/422 and the 409 of a closed session are raised (nothing to keep).
-
-    The common case needs one statement, the insert, which itself checks the session (see
-    _insert_prediction), and the writer runs those of a whole batch together (`group`). Only the
-    first prediction of a maze, or a refused row, takes the full path (`__call__`).
-    """
-
-    def __init__(
-        self, runtime: StudyRuntime, cache: HotPathCache, token: str, body: PredictionIn
-    ) -> None:
-        self.runtime = runtime
-        self.cache = cache
-        self.body = body
-        self.payload = body.model_dump(mode="json")
-        self.payload["client_id"] = self.client_id = body.client_id.lower()
-        self.payload_hash = payload_hash(self.payload)
-        self.token_hash = hash_token(token)
-
-    @property
-    def natural_key(self) -> str:
-        """For a 409 only: not built on the common path."""
-        b = self.body
-        return f"block={b.block} maze_position={b.maze_position} step={b.step}"
-
-    def target(self) -> HotTarget | None:
-        return self.cache.targets.get((self.token_hash, self.body.block, self.body.maze_position))
-
-    def row(self, target: HotTarget, now: datetime) -> dict[str, Any]:
-        """The insert's parameters (step already checked against the trajectory)."""
-        body, traj = self.body, target.trajectory
-        robot_action = traj.actions[body.step]
-        return dict(
-            target_session_id=target.session_id,
-            token_hash=self.token_hash,
-            client_id=self.client_id,
-            trajectory_id=traj.id,
-            step=body.step,
-            cell=traj.cells[body.step],
-            predicted_action=body.key,
-            robot_action=robot_action,
-            correct=body.key == robot_action,
-            rt_ms=body.rt_ms,
-            onset_ts=body.onset_ts,
-            key_ts=body.key_ts,
-            time_origin=body.time_origin,
-            early_presses=body.early_presses,
-            payload_hash=self.payload_hash,
-            received_at=now,
-        )
-
-    @staticmethod
-    def group(conn: Connection, ops: list[PredictionOp]) -> list[Ack | None]:
-        """The common case of several predictions at once: an Ack for each row stored, None for
-        each op the writer must run itself (no cached target, a step out of range, or refused)."""
-        hot = _hot_statements(conn)
-        now = utcnow()
-        ready: list[tuple[int, HotTarget]] = []
-        for i, op in enumerate(ops):
-            target = op.target()
-            if target is not None and op.body.step < len(target.trajectory.actions):
-                ready.append((i, target))
-        rows = [ops[i].row(target, now) for i, target in ready]
-        stored = hot.insert_prediction.inserted_each(dbapi.cursor(conn), rows)
-        results: list[Ack | None] = [None] * len(ops)
-        received_at = iso(now)
-        touched: dict[int, tuple[HotPathCache, list[HotTarget]]] = {}
-        for (i, target), ok in zip(ready, stored, strict=True):
-            if ok:
-                results[i] = Ack(ops[i].client_id, received_at)
-                touched.setdefault(id(ops[i].cache), (ops[i].cache, []))[1].append(target)
-        for cache, targets in touched.values():  # one cache, the app's, outside of tests
-            _hot_touch(conn, cache, targets, now)
-        return results
-
-    def __call__(self, conn: Connection) -> Ack | Conflict:
-        hot = _hot_statements(conn)
-        cur = dbapi.cursor(conn)
-        body = self.body
-        target = self.target()
-        if target is None:
-            sess = _hot_session(cur, hot, self.runtime, self.token_hash)
-            _check_writable(sess)
-            target = _hot_target(conn, self.cache, sess, self.token_hash, body)
-        traj = target.trajectory
-        n_steps = len(traj.actions)
-        if body.step >= n_steps:
-            raise FieldError(
-                "step", f"step {body.step} is outside this trajectory (steps 0..{n_steps - 1})"
-            )
-        now = utcnow()
-        result: Ack | Conflict | None
-        if hot.insert_prediction.inserted_each(cur, [self.row(target, now)]) == [True]:
-            result = Ack(self.client_id, iso(now))
-        else:
-            # Refused: a retry or a conflict (UNIQUE), or the session is closed, withdrawn or no
-            # longer this token's. A retry of a stored row still gets its acknowledgement.
-            sess = _hot_session(cur, hot, self.runtime, self.token_hash)
-            _check_writable(sess)
-            result = self._existing(conn, sess, traj, now)
-            if result is None:
-                _check_open(sess, "prediction")
-                raise RuntimeError(f"prediction {self.client_id}: refused, yet no row holds it")
-        _hot_touch(conn, self.cache, [target], now)
-        return result
-
-    def _existing(
-        self, conn: Connection, sess: HotSession, traj: CachedTrajectory, now: datetime
-    ) -> Ack | Conflict | None:
-        p = _predictions.c
-        columns = (p.client_id, p.session_id, p.payload_hash, p.received_at)
-        row = conn.execute(select(*columns).where(p.client_id == self.client_id)).first()
-        if row is None:
-            # Under READ COMMITTED a concurrent retry can commit between the two lookups, so the
-            # row found by natural key may be this very submission: compare its client_id too.
-            row = conn.execute(
-                select(*columns).where(p.trajectory_id == traj.id, p.step == self.body.step)
-            ).first()
-            if row is not None and row.client_id != self.client_id:
-                return self._conflict(
-                    conn, sess, f"another response is already stored for {self.natural_key}", now
-                )
-        if row is None:
-            return None
-        if row.session_id == sess.id and row.payload_hash == self.payload_hash:
-            return Ack(row.client_id, iso(row.received_at))
-        message = "this client_id is already stored with another payload"
-        return self._conflict(conn, sess, message, now)
-
-    def _conflict(
-        self, conn: Connection, sess: HotSession, message: str, now: datetime
-    ) -> Conflict:
-        conn.execute(
-            insert(_conflicts).values(
-                session_id=sess.id,
-                endpoint="predictions",
-                natural_key=self.natural_key,
-                client_id=self.client_id,
-                payload=json.dumps(self.payload, sort_keys=True),
-                received_at=now,
-            )
-        )
-        log.warning(
-            "409 predictions %s (session %s): %s", self.natural_key, sess.public_id, message
-        )
-        return Conflict(message)
 
 
 def _event_payload(row: PageEvent) -> dict[str, Any]:
@@ -976,7 +640,7 @@ def _event_payload(row: PageEvent) -> dict[str, Any]:
 
 
 def record_event(db: Session, sess: StudySession, body: EventIn) -> Ack:
-    _check_writable(sess)
+    check_writable(sess)
     payload = body.model_dump(mode="json")
     payload["client_id"] = client_id = body.client_id.lower()
 
@@ -1017,7 +681,7 @@ def _n_blocks(sess: StudySession) -> int:
 
 
 def record_questionnaire(db: Session, sess: StudySession, body: QuestionnaireIn) -> Ack:
-    _check_writable(sess)
+    check_writable(sess)
     payload = body.model_dump(mode="json")
     payload["client_id"] = client_id = body.client_id.lower()
     n = _n_blocks(sess)
@@ -1058,13 +722,13 @@ def record_questionnaire(db: Session, sess: StudySession, body: QuestionnaireIn)
             )
         ).one_or_none(),
         stored_hash=lambda row: row.payload_hash,
-        check_new=lambda: _check_open(sess, "questionnaire"),
+        check_new=lambda: check_open(sess, "questionnaire"),
         insert=insert,
     )
 
 
 def record_final(db: Session, runtime: StudyRuntime, sess: StudySession, body: FinalIn) -> Ack:
-    _check_writable(sess)
+    check_writable(sess)
     final = runtime.config.study.final
     payload = body.model_dump(mode="json")
     payload["client_id"] = client_id = body.client_id.lower()
@@ -1111,7 +775,7 @@ def record_final(db: Session, runtime: StudyRuntime, sess: StudySession, body: F
             select(FinalQuestionnaire).where(FinalQuestionnaire.session_id == sess.id)
         ).one_or_none(),
         stored_hash=lambda row: row.payload_hash,
-        check_new=lambda: _check_open(sess, "final questionnaire"),
+        check_new=lambda: check_open(sess, "final questionnaire"),
         insert=insert,
     )
 
@@ -1135,7 +799,7 @@ def missing_responses(db: Session, sess: StudySession) -> dict[str, Any]:
 
 
 def complete(db: Session, runtime: StudyRuntime, sess: StudySession) -> dict[str, str | None]:
-    _check_writable(sess)
+    check_writable(sess)
     if sess.status != "completed":
         missing = missing_responses(db, sess)
         if missing["consent"] or missing["steps"] or missing["questionnaires"] or missing["final"]:

@@ -14,7 +14,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 from sqlalchemy.orm import Session
 
-from server import store
+from server import predictions, store
 from server.deps import (
     COOKIE_NAME,
     ParticipantDep,
@@ -86,7 +86,7 @@ async def post_prediction(request: Request) -> JSONResponse:
         raise store.Unauthorized("no valid study session: open the study link again")
     state = request.app.state
     return _ack(
-        await submit(request, store.PredictionOp(state.runtime, state.hot_cache, token, body))
+        await submit(request, predictions.PredictionOp(state.runtime, state.hot_cache, token, body))
     )
 
 

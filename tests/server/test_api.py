@@ -326,7 +326,8 @@ def test_withdrawn_session_refuses_writes(harness: Harness) -> None:
 
 def test_withdrawal_and_a_new_token_count_from_the_next_prediction(harness: Harness) -> None:
     """The prediction path keeps where a token's rows go in memory after the first one of a maze
-    (server/store.py HotPathCache); the session's state must still be read on every request."""
+    (server/predictions.py HotPathCache); the session's state must still be read on every
+    request."""
     c = consented(harness, "cached")
     trial = c.get("/api/session").json()["trials"][1]
     assert c.post("/api/predictions", json=prediction(trial, 0)).status_code == 200

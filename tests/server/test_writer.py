@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 from sqlalchemy import event, func, select, update
 
-from server import store
+from server import predictions, store
 from server.deps import COOKIE_NAME
 from server.models import Prediction, StudySession, SubmissionConflict, as_utc
 from server.schemas import PredictionIn
@@ -47,11 +47,11 @@ def submit_all(
     """Submit every body at once; results or exceptions, in order. warm: with the app's cache,
     which GET /api/session filled, so the batch's common case goes through PredictionOp.group;
     else a cold one, so each operation takes the full path."""
-    cache = h.app.state.hot_cache if warm else store.HotPathCache()
+    cache = h.app.state.hot_cache if warm else predictions.HotPathCache()
 
     async def go() -> list[Any]:
         ops = [
-            store.PredictionOp(h.runtime, cache, token, PredictionIn.model_validate(b))
+            predictions.PredictionOp(h.runtime, cache, token, PredictionIn.model_validate(b))
             for b in bodies
         ]
         return await asyncio.gather(*(w.submit(op) for op in ops), return_exceptions=True)
@@ -63,14 +63,14 @@ def submit_all(
 def grouped(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     """How many operations PredictionOp.group answered, call by call."""
     answered: list[int] = []
-    original = store.PredictionOp.group
+    original = predictions.PredictionOp.group
 
     def counting(conn: Any, ops: list[Any]) -> list[Any]:
         results = original(conn, ops)
         answered.append(sum(r is not None for r in results))
         return results
 
-    monkeypatch.setattr(store.PredictionOp, "group", staticmethod(counting))
+    monkeypatch.setattr(predictions.PredictionOp, "group", staticmethod(counting))
     return answered
 
 
@@ -123,11 +123,11 @@ def test_one_failing_operation_leaves_the_rest_of_its_batch(
 
 def test_an_operation_that_raises_is_rolled_back_alone(harness: Harness, writer: Writer) -> None:
     _c, token, trials = participant(harness)
-    cache = store.HotPathCache()
-    good = store.PredictionOp(
+    cache = predictions.HotPathCache()
+    good = predictions.PredictionOp(
         harness.runtime, cache, token, PredictionIn(**prediction(trials[1], 0))
     )
-    half = store.PredictionOp(
+    half = predictions.PredictionOp(
         harness.runtime, cache, token, PredictionIn(**prediction(trials[1], 1))
     )
 
