@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         settings = Settings()
-        app = create_app(settings)
+        app = create_app(settings, freeze_gc=True)
     except (ConfigError, ValueError) as e:
         log.error("cannot start: %s", e)
         return 2
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def app_from_env() -> object:
     """The app of one uvicorn worker, from the APP_* environment (``--workers`` > 1)."""
-    return create_app(Settings())
+    return create_app(Settings(), freeze_gc=True)
 
 
 if __name__ == "__main__":

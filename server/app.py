@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import inspect
 import logging
@@ -128,14 +129,29 @@ def _add_middleware(app: FastAPI, settings: Settings) -> None:
     middleware.install(app, debug=settings.debug)
 
 
-def create_app(settings: Settings) -> FastAPI:
-    """The app for `settings`; raises ConfigError at once if the study config is invalid."""
+def freeze_startup_objects() -> None:
+    """Puts what startup made (solved policies, config, modules: about 250,000 objects) out of
+    the cyclic garbage collector's reach. Each full collection then scans only what requests
+    made: about 1 ms instead of about 100 ms, a pause that stalled every request in flight
+    (docs/benchmarks.md, Load). Only for a process that serves one app for its whole life: a
+    frozen object is still freed by reference counting, but a frozen cycle never is."""
+    gc.collect()
+    gc.freeze()
+
+
+def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
+    """The app for `settings`; raises ConfigError at once if the study config is invalid.
+
+    freeze_gc: after startup, freeze_startup_objects() (`python -m server` does; tests, which
+    make many apps in one process, do not)."""
     loaded = load_config(settings.study_config)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await run_in_threadpool(_startup, app, settings, loaded)
         app.state.writer.start()
+        if freeze_gc:
+            freeze_startup_objects()
         try:
             yield
         finally:

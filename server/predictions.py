@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any, cast
+from typing import Any, NamedTuple, cast
 
 from sqlalchemy import Connection, Table, bindparam, insert, literal_column, select, update
 
@@ -66,20 +67,30 @@ class HotSession:
     consented: bool
 
 
-@dataclass(frozen=True)
-class CachedTrajectory:
+class CachedTrajectory(NamedTuple):
     id: int
     cells: tuple[str, ...]
     actions: tuple[str, ...]
 
 
-@dataclass(frozen=True)
-class HotTarget:
-    """Where a session's predictions for one maze go: found once, then kept in memory."""
+class HotTarget(NamedTuple):
+    """Where one prediction goes: built from the cache at each lookup (HotPathCache.target)."""
 
     session_id: int
     session_public_id: str
     trajectory: CachedTrajectory
+
+
+@dataclass(frozen=True)
+class CachedSession:
+    """One session's mazes, as the cache keeps them: (block, maze_position) -> (trajectory id,
+    cells, actions), plain tuples of ints and interned strings. The garbage collector stops
+    tracking such tuples, so a study's thousands of sessions add two tracked objects each, not
+    two per maze, to what every full collection scans (docs/benchmarks.md, Load)."""
+
+    session_id: int
+    session_public_id: str
+    mazes: dict[tuple[int, int], tuple[int, tuple[str, ...], tuple[str, ...]]]
 
 
 class HotPathCache:
@@ -93,10 +104,10 @@ class HotPathCache:
     together with the token, so an id SQLite hands out again after a deletion cannot match.
     """
 
-    MAX_TARGETS = 200_000
+    MAX_SESSIONS = 10_000  # then it starts again empty, refilled by one query per session
 
     def __init__(self) -> None:
-        self.targets: dict[tuple[str, int, int], HotTarget] = {}
+        self.sessions: dict[str, CachedSession] = {}  # token hash -> its session's mazes
         self.touched: dict[str, float] = {}  # session public id -> monotonic time of last touch
 
     def remember(
@@ -108,16 +119,30 @@ class HotPathCache:
     ) -> None:
         """Where each maze's predictions go, from (id, block, maze_position, cells, actions) rows.
 
-        Also called by GET /api/session, which reads them anyway, from the request's thread: each
-        dict assignment is atomic, so the writer thread sees a whole entry or none.
+        Also called by GET /api/session, which reads them anyway, from the request's thread: the
+        session's entry is built whole, then stored in one dict assignment (atomic), so the
+        writer thread sees all of it or none.
         """
-        if len(self.targets) >= self.MAX_TARGETS:
-            self.targets.clear()
-        for traj_id, block, position, cells, actions in trajectories:
-            trajectory = CachedTrajectory(traj_id, tuple(cells), tuple(actions))
-            self.targets[(token_hash, block, position)] = HotTarget(
-                session_id, session_public_id, trajectory
+        if len(self.sessions) >= self.MAX_SESSIONS:
+            self.sessions.clear()
+        mazes = {
+            (block, position): (
+                traj_id,
+                tuple(sys.intern(c) for c in cells),
+                tuple(sys.intern(a) for a in actions),
             )
+            for traj_id, block, position, cells, actions in trajectories
+        }
+        self.sessions[token_hash] = CachedSession(session_id, session_public_id, mazes)
+
+    def target(self, token_hash: str, block: int, maze_position: int) -> HotTarget | None:
+        cached = self.sessions.get(token_hash)
+        if cached is None:
+            return None
+        maze = cached.mazes.get((block, maze_position))
+        if maze is None:
+            return None
+        return HotTarget(cached.session_id, cached.session_public_id, CachedTrajectory(*maze))
 
 
 _SELECT_HOT_SESSION = (
@@ -204,7 +229,7 @@ def _hot_target(
         select(t.id, t.block, t.maze_position, t.cells, t.actions).where(t.session_id == sess.id)
     ).all()
     cache.remember(token_hash, sess.id, sess.public_id, rows)
-    target = cache.targets.get((token_hash, body.block, body.maze_position))
+    target = cache.target(token_hash, body.block, body.maze_position)
     if target is not None:
         return target
     if all(row.block != body.block for row in rows):
@@ -263,7 +288,7 @@ class PredictionOp:
         return f"block={b.block} maze_position={b.maze_position} step={b.step}"
 
     def target(self) -> HotTarget | None:
-        return self.cache.targets.get((self.token_hash, self.body.block, self.body.maze_position))
+        return self.cache.target(self.token_hash, self.body.block, self.body.maze_position)
 
     def row(self, target: HotTarget, now: datetime) -> dict[str, Any]:
         """The insert's parameters (step already checked against the trajectory)."""
