@@ -21,6 +21,9 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import httpx
+import sqlalchemy
+import sqlalchemy.exc
+import sqlalchemy.pool
 
 ROOT = Path(__file__).resolve().parents[2]
 ADMIN_TOKEN = "fault-test-admin-token-0123456789abcdef"
@@ -59,6 +62,42 @@ def run_async(main: Callable[[], Coroutine[Any, Any, T]], timeout: float = 1800.
     no loop. The coroutine is created inside that thread, so nothing is left unawaited.
     """
     return in_thread(lambda: asyncio.run(main()), timeout)
+
+
+def query(database_url: str, sql: str) -> list[tuple[Any, ...]]:
+    """Rows of one read, on its own short-lived connection (SQLite file or PostgreSQL)."""
+    engine = sqlalchemy.create_engine(database_url, poolclass=sqlalchemy.pool.NullPool)
+    try:
+        with engine.connect() as conn:
+            return [tuple(row) for row in conn.execute(sqlalchemy.text(sql))]
+    finally:
+        engine.dispose()
+
+
+def integrity(database_url: str) -> str:
+    """ "ok", or what is wrong: SQLite's `PRAGMA integrity_check`; on PostgreSQL, amcheck's
+    `bt_index_check` (with every heap tuple looked up in the index) on each index of the tables
+    that hold responses."""
+    if database_url.startswith("sqlite"):
+        return str(query(database_url, "PRAGMA integrity_check")[0][0])
+    engine = sqlalchemy.create_engine(database_url, poolclass=sqlalchemy.pool.NullPool)
+    try:
+        with engine.begin() as conn:
+            conn.execute(sqlalchemy.text("CREATE EXTENSION IF NOT EXISTS amcheck"))
+            indexes = conn.execute(
+                sqlalchemy.text(
+                    "SELECT indexrelid::regclass::text FROM pg_index JOIN pg_class c"
+                    " ON c.oid = indrelid WHERE c.relname IN ('predictions', 'sessions')"
+                )
+            ).scalars()
+            names = list(indexes)
+            for name in names:
+                conn.execute(sqlalchemy.text("SELECT bt_index_check(:i, true)"), {"i": name})
+    except sqlalchemy.exc.DBAPIError as exc:
+        return f"amcheck: {exc.orig}"
+    finally:
+        engine.dispose()
+    return "ok" if names else "no index checked"
 
 
 def free_port() -> int:

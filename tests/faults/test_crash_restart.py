@@ -1,16 +1,16 @@
 """10 participants send 3,000 responses while the server is SIGKILLed 25 times and restarted.
 
 The clients behave as the browser's outbox does: a response keeps its client_id and payload across
-retries and is retried until acknowledged. After every kill the SQLite file passes
-`PRAGMA integrity_check` and holds every response acknowledged so far; at the end it holds each
-response exactly once, under the client_id it was first sent with.
+retries and is retried until acknowledged. After every kill the database passes its integrity
+check (SQLite: `PRAGMA integrity_check`; PostgreSQL: amcheck on the indexes) and holds every
+response acknowledged so far; at the end it holds each response exactly once, under the client_id
+it was first sent with. On SQLite and on PostgreSQL.
 """
 
 from __future__ import annotations
 
 import asyncio
 import random
-import sqlite3
 import time
 from pathlib import Path
 
@@ -26,26 +26,14 @@ N_KILLS = 25
 TIME_LIMIT_S = 900.0
 
 
-def stored_predictions(db_path: Path) -> dict[str, tuple[int, int]]:
+def stored_predictions(database_url: str) -> dict[str, tuple[int, int]]:
     """client_id -> (trajectory_id, step) of every stored prediction."""
-    conn = sqlite3.connect(f"file:{db_path}?mode=ro", uri=True)
-    try:
-        rows = conn.execute("SELECT client_id, trajectory_id, step FROM predictions").fetchall()
-    finally:
-        conn.close()
+    rows = harness.query(database_url, "SELECT client_id, trajectory_id, step FROM predictions")
     return {client_id: (traj, step) for client_id, traj, step in rows}
 
 
-def integrity(db_path: Path) -> str:
-    conn = sqlite3.connect(db_path)
-    try:
-        return str(conn.execute("PRAGMA integrity_check").fetchone()[0])
-    finally:
-        conn.close()
-
-
-def test_sigkill_restarts_lose_and_duplicate_nothing(tmp_path: Path) -> None:
-    server = harness.LiveServer(tmp_path)
+def test_sigkill_restarts_lose_and_duplicate_nothing(tmp_path: Path, database_url: str) -> None:
+    server = harness.LiveServer(tmp_path, database_url)
     server.start()
     deadline = time.monotonic() + TIME_LIMIT_S
     sent: list[harness.Response] = []
@@ -82,8 +70,8 @@ def test_sigkill_restarts_lose_and_duplicate_nothing(tmp_path: Path) -> None:
             await asyncio.to_thread(server.kill)
             # Every ack a client holds now was sent by the dead server: it must be on disk.
             acked_now = set(acked)
-            checks.append(integrity(server.sqlite_path))
-            on_disk = stored_predictions(server.sqlite_path)
+            checks.append(harness.integrity(database_url))
+            on_disk = stored_predictions(database_url)
             lost_after_kill.extend(acked_now - on_disk.keys())
             await asyncio.to_thread(server.start)
 
@@ -99,9 +87,9 @@ def test_sigkill_restarts_lose_and_duplicate_nothing(tmp_path: Path) -> None:
 
     assert server.starts == N_KILLS + 1
     assert checks == ["ok"] * N_KILLS
-    assert integrity(server.sqlite_path) == "ok"
+    assert harness.integrity(database_url) == "ok"
     assert lost_after_kill == []
-    stored = stored_predictions(server.sqlite_path)
+    stored = stored_predictions(database_url)
     assert len(sent) == N_RESPONSES
     assert len(acked) == N_RESPONSES
     # 0 lost: every acknowledged client_id is stored; 0 duplicates: one row per response and

@@ -1,8 +1,9 @@
 """An export taken while participants keep writing is one consistent snapshot of the database.
 
-Its row count lies between the database's counts just before and just after it; and on SQLite,
-where writers are serialised and ids grow in commit order, its rows are exactly the database's
-rows up to the largest id it contains: no row of that snapshot missing, none from a later one.
+Its row count lies between the database's counts just before and just after it; and, as the one
+writer (server/writer.py) commits its batches in order and ids grow with them, its rows are
+exactly the database's rows up to the largest id it contains: no row of that snapshot missing,
+none from a later one. On SQLite and on PostgreSQL.
 """
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ import asyncio
 import csv
 import io
 import random
-import sqlite3
 import time
 from pathlib import Path
 
@@ -27,15 +27,11 @@ N_EXPORTS = 4
 TIME_LIMIT_S = 300.0
 
 
-def db_rows(db_path: Path) -> list[tuple[int, str]]:
-    conn = sqlite3.connect(f"file:{db_path}?mode=ro", uri=True)
-    try:
-        return conn.execute("SELECT id, client_id FROM predictions ORDER BY id").fetchall()
-    finally:
-        conn.close()
+def db_rows(database_url: str) -> list[tuple[int, str]]:
+    return harness.query(database_url, "SELECT id, client_id FROM predictions ORDER BY id")
 
 
-def test_export_during_writes_is_a_snapshot(tmp_path: Path) -> None:
+def test_export_during_writes_is_a_snapshot(tmp_path: Path, database_url: str) -> None:
     deadline = time.monotonic() + TIME_LIMIT_S
     results: list[tuple[int, int, set[str]]] = []
     stop = asyncio.Event()
@@ -56,12 +52,12 @@ def test_export_during_writes_is_a_snapshot(tmp_path: Path) -> None:
     async def exporter(server: harness.LiveServer) -> None:
         headers = {"Authorization": f"Bearer {harness.ADMIN_TOKEN}"}
         async with httpx.AsyncClient(base_url=server.url, timeout=60, headers=headers) as client:
-            while len(db_rows(server.sqlite_path)) < 50:
+            while len(db_rows(database_url)) < 50:
                 await asyncio.sleep(0.1)
             for _ in range(N_EXPORTS):
-                before = len(db_rows(server.sqlite_path))
+                before = len(db_rows(database_url))
                 response = await client.get("/api/admin/export/predictions.csv")
-                after = len(db_rows(server.sqlite_path))
+                after = len(db_rows(database_url))
                 assert response.status_code == 200, response.text
                 rows = list(csv.DictReader(io.StringIO(response.text)))
                 results.append((before, after, {row["client_id"] for row in rows}))
@@ -77,9 +73,9 @@ def test_export_during_writes_is_a_snapshot(tmp_path: Path) -> None:
             stop.set()
             await asyncio.gather(*writers)
 
-    with harness.LiveServer(tmp_path) as server:
+    with harness.LiveServer(tmp_path, database_url) as server:
         harness.run_async(lambda: run(server))
-        final = db_rows(server.sqlite_path)
+        final = db_rows(database_url)
 
     id_of = {client_id: row_id for row_id, client_id in final}
     grew = False

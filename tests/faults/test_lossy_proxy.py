@@ -2,13 +2,13 @@
 
 The client never learns whether such a response was stored, so it retries with the same
 client_id; the server must answer with the original acknowledgement and store nothing twice.
+On SQLite and on PostgreSQL.
 """
 
 from __future__ import annotations
 
 import asyncio
 import random
-import sqlite3
 import time
 from pathlib import Path
 
@@ -83,7 +83,9 @@ class DroppingProxy:
             writer.close()
 
 
-def test_dropped_acknowledgements_store_each_response_once(tmp_path: Path) -> None:
+def test_dropped_acknowledgements_store_each_response_once(
+    tmp_path: Path, database_url: str
+) -> None:
     deadline = time.monotonic() + TIME_LIMIT_S
     sent: list[harness.Response] = []
     retry_acks_match: list[bool] = []
@@ -125,13 +127,11 @@ def test_dropped_acknowledgements_store_each_response_once(tmp_path: Path) -> No
             await proxy.stop()
         return proxy
 
-    with harness.LiveServer(tmp_path) as server:
+    with harness.LiveServer(tmp_path, database_url) as server:
         proxy = harness.run_async(lambda: run(server))
 
-    conn = sqlite3.connect(server.sqlite_path)
-    rows = conn.execute("SELECT client_id, trajectory_id, step FROM predictions").fetchall()
-    conflicts = conn.execute("SELECT count(*) FROM submission_conflicts").fetchone()[0]
-    conn.close()
+    rows = harness.query(database_url, "SELECT client_id, trajectory_id, step FROM predictions")
+    conflicts = harness.query(database_url, "SELECT count(*) FROM submission_conflicts")[0][0]
 
     stored = {client_id for client_id, _, _ in rows}
     assert len(sent) > 400
