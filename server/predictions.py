@@ -123,6 +123,8 @@ class HotPathCache:
         session's entry is built whole, then stored in one dict assignment (atomic), so the
         writer thread sees all of it or none.
         """
+        if token_hash in self.sessions:  # a session's trajectories never change
+            return
         if len(self.sessions) >= self.MAX_SESSIONS:
             self.sessions.clear()
         mazes = {

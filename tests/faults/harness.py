@@ -15,7 +15,8 @@ import sys
 import threading
 import time
 import uuid
-from collections.abc import Callable, Coroutine
+from collections.abc import Callable, Coroutine, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -64,14 +65,21 @@ def run_async(main: Callable[[], Coroutine[Any, Any, T]], timeout: float = 1800.
     return in_thread(lambda: asyncio.run(main()), timeout)
 
 
-def query(database_url: str, sql: str) -> list[tuple[Any, ...]]:
-    """Rows of one read, on its own short-lived connection (SQLite file or PostgreSQL)."""
+@contextmanager
+def connection(database_url: str) -> Iterator[sqlalchemy.Connection]:
+    """A short-lived connection in a transaction (SQLite file or PostgreSQL), committed at exit."""
     engine = sqlalchemy.create_engine(database_url, poolclass=sqlalchemy.pool.NullPool)
     try:
-        with engine.connect() as conn:
-            return [tuple(row) for row in conn.execute(sqlalchemy.text(sql))]
+        with engine.begin() as conn:
+            yield conn
     finally:
         engine.dispose()
+
+
+def query(database_url: str, sql: str) -> list[tuple[Any, ...]]:
+    """Rows of one read."""
+    with connection(database_url) as conn:
+        return [tuple(row) for row in conn.execute(sqlalchemy.text(sql))]
 
 
 def integrity(database_url: str) -> str:
@@ -80,23 +88,18 @@ def integrity(database_url: str) -> str:
     that hold responses."""
     if database_url.startswith("sqlite"):
         return str(query(database_url, "PRAGMA integrity_check")[0][0])
-    engine = sqlalchemy.create_engine(database_url, poolclass=sqlalchemy.pool.NullPool)
+    indexes = (
+        "SELECT indexrelid::regclass::text FROM pg_index JOIN pg_class c ON c.oid = indrelid"
+        " WHERE c.relname IN ('predictions', 'sessions')"
+    )
     try:
-        with engine.begin() as conn:
+        with connection(database_url) as conn:
             conn.execute(sqlalchemy.text("CREATE EXTENSION IF NOT EXISTS amcheck"))
-            indexes = conn.execute(
-                sqlalchemy.text(
-                    "SELECT indexrelid::regclass::text FROM pg_index JOIN pg_class c"
-                    " ON c.oid = indrelid WHERE c.relname IN ('predictions', 'sessions')"
-                )
-            ).scalars()
-            names = list(indexes)
+            names = list(conn.execute(sqlalchemy.text(indexes)).scalars())
             for name in names:
                 conn.execute(sqlalchemy.text("SELECT bt_index_check(:i, true)"), {"i": name})
     except sqlalchemy.exc.DBAPIError as exc:
         return f"amcheck: {exc.orig}"
-    finally:
-        engine.dispose()
     return "ok" if names else "no index checked"
 
 
