@@ -13,8 +13,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from server.runtime import solve_all  # noqa: E402
-from server.study_config import load_config  # noqa: E402
+from server.study.config import load_config  # noqa: E402
+from server.study.runtime import solve_all  # noqa: E402
 
 
 def main() -> int:

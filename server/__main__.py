@@ -10,7 +10,7 @@ import uvicorn
 
 from server.app import create_app
 from server.settings import Settings
-from server.study_config import ConfigError
+from server.study.config import ConfigError
 
 log = logging.getLogger("server")
 

@@ -1,4 +1,5 @@
-"""create_app(settings): engine, sessions, templates, static files, routers, startup lifespan."""
+"""create_app(settings): the one place the app is put together: services, routers, middleware,
+error handlers, and the one lifespan (tables, the study solved, the admin credential)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,6 @@ import inspect
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -19,23 +19,25 @@ from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 from starlette.concurrency import run_in_threadpool
 
-from server import db as dbmod
-from server import middleware, predictions, store
+from server import middleware
+from server.admin import api as admin_api
+from server.admin import auth
+from server.admin import pages as admin_pages
+from server.admin.throttle import LoginThrottle
+from server.db import engine as dbengine
+from server.db.writer import CommitFailed, Writer
+from server.deps import Services
+from server.errors import FieldError, Incomplete, StoreError
 from server.middleware import docs_kwargs
-from server.routes import admin, admin_api, pages, participant
-from server.runtime import build_runtime, solve_all
+from server.participant import pages as participant_pages
+from server.participant import routes as participant_routes
+from server.participant.cache import HotPathCache
 from server.settings import Settings
-from server.study_config import LoadedConfig, load_config
-from server.writer import CommitFailed, Writer
+from server.study.config import LoadedConfig, load_config
+from server.study.registry import record_study, solver_version
+from server.study.runtime import StudyRuntime, build_runtime, solve_all
 
 log = logging.getLogger(__name__)
-
-
-def solver_version() -> str:
-    try:
-        return metadata.version("predictability-lab")
-    except metadata.PackageNotFoundError:
-        return "unknown"
 
 
 def asset_version(static_dir: Path) -> str:
@@ -58,37 +60,39 @@ def telemetry_off() -> dict[str, Any]:
     return {"telemetry": {"tracing": False, "metrics": False, "logs": False}}
 
 
-def _startup(app: FastAPI, settings: Settings, loaded: LoadedConfig) -> None:
-    """Tables, every policy solved, the studies row, then the frozen runtime on app.state."""
-    dbmod.create_tables(app.state.engine)
+def startup(services: Services, loaded: LoadedConfig) -> StudyRuntime:
+    """Tables, every policy solved, the studies row, the admin credential; the frozen runtime."""
+    dbengine.create_tables(services.engine)
     solutions = solve_all(loaded)
-    with app.state.sessionmaker() as db:
-        study_id = store.record_study(
+    with services.sessionmaker() as db:
+        study_id = record_study(
             db,
             config_id=loaded.config_id,
             content_hash=loaded.content_hash,
             config_text=loaded.text,
             solver_version=solver_version(),
         )
-    app.state.runtime = build_runtime(loaded, solutions, study_id)
+    runtime = build_runtime(loaded, solutions, study_id)
+    auth.bootstrap_admin(services.sessionmaker, services.settings)
     log.info(
         "study %s (sha256 %s…) ready, database %s",
         loaded.config_id,
         loaded.content_hash[:12],
-        app.state.engine.url.render_as_string(hide_password=True),
+        services.engine.url.render_as_string(hide_password=True),
     )
+    return runtime
 
 
 def _install_error_handlers(app: FastAPI) -> None:
-    @app.exception_handler(store.StoreError)
-    async def _store_error(_request: Request, exc: store.StoreError) -> JSONResponse:
+    @app.exception_handler(StoreError)
+    async def _store_error(_request: Request, exc: StoreError) -> JSONResponse:
         content: dict[str, object] = {"detail": exc.message}
-        if isinstance(exc, store.FieldError):
+        if isinstance(exc, FieldError):
             content = {
                 "detail": [{"loc": ["body", exc.field], "msg": exc.message, "type": "value_error"}],
                 "message": exc.message,
             }
-        elif isinstance(exc, store.Incomplete):
+        elif isinstance(exc, Incomplete):
             content["missing"] = exc.missing
         return JSONResponse(content, status_code=exc.status_code)
 
@@ -114,21 +118,6 @@ def _install_error_handlers(app: FastAPI) -> None:
         )
 
 
-def _add_routers(app: FastAPI) -> None:
-    """Every router of the app. Other engineers add theirs here (admin: one line each)."""
-    app.include_router(pages.router)
-    app.include_router(participant.router)
-    # ---- admin routers (server/routes/admin*.py) go below this line ----
-    app.include_router(admin.router)
-    app.include_router(admin_api.router)
-
-
-def _add_middleware(app: FastAPI, settings: Settings) -> None:
-    """Middleware, outermost last. The hardening engineer adds server/middleware.py here."""
-    # ---- middleware (server/middleware.py) goes below this line ----
-    middleware.install(app, debug=settings.debug)
-
-
 def freeze_startup_objects() -> None:
     """Puts what startup made (solved policies, config, modules: about 250,000 objects) out of
     the cyclic garbage collector's reach. Each full collection then scans only what requests
@@ -139,24 +128,43 @@ def freeze_startup_objects() -> None:
     gc.freeze()
 
 
+def make_services(settings: Settings) -> Services:
+    engine = dbengine.make_engine(
+        settings.database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms
+    )
+    write_sessions, read_sessions = dbengine.make_sessionmakers(engine)
+    return Services(
+        settings=settings,
+        engine=engine,
+        sessionmaker=write_sessions,
+        read_sessionmaker=read_sessions,
+        writer=Writer(engine),
+        hot_cache=HotPathCache(),
+        templates=Jinja2Templates(directory=str(settings.templates_dir)),
+        asset_version=asset_version(settings.static_dir),
+        login_throttle=LoginThrottle(),
+    )
+
+
 def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
     """The app for `settings`; raises ConfigError at once if the study config is invalid.
 
     freeze_gc: after startup, freeze_startup_objects() (`python -m server` does; tests, which
     make many apps in one process, do not)."""
     loaded = load_config(settings.study_config)
+    services = make_services(settings)
 
     @asynccontextmanager
-    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        await run_in_threadpool(_startup, app, settings, loaded)
-        app.state.writer.start()
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        services.started(await run_in_threadpool(startup, services, loaded))
+        services.writer.start()
         if freeze_gc:
             freeze_startup_objects()
         try:
             yield
         finally:
-            await run_in_threadpool(app.state.writer.stop)
-            app.state.engine.dispose()
+            await run_in_threadpool(services.writer.stop)
+            services.engine.dispose()
 
     app = FastAPI(
         title=loaded.config.study.title,
@@ -164,23 +172,14 @@ def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
         **docs_kwargs(settings.debug),
         **telemetry_off(),
     )
-    engine = dbmod.make_engine(
-        settings.database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms
-    )
-    write_sessions, read_sessions = dbmod.make_sessionmakers(engine)
-    app.state.settings = settings
-    app.state.engine = engine
-    app.state.sessionmaker = write_sessions
-    app.state.read_sessionmaker = read_sessions
-    app.state.writer = Writer(engine)  # every participant write: group commit (server/writer.py)
-    app.state.hot_cache = predictions.HotPathCache()
-    app.state.loaded_config = loaded
-    app.state.templates = Jinja2Templates(directory=str(settings.templates_dir))
-    app.state.asset_version = asset_version(settings.static_dir)
+    app.state.services = services
     app.mount(
         "/static", StaticFiles(directory=str(settings.static_dir), check_dir=False), name="static"
     )
     _install_error_handlers(app)
-    _add_routers(app)
-    _add_middleware(app, settings)
+    app.include_router(participant_pages.router)
+    app.include_router(participant_routes.router)
+    app.include_router(admin_pages.router)
+    app.include_router(admin_api.router)
+    middleware.install(app, debug=settings.debug)  # headers outermost, then the body limit
     return app

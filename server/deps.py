@@ -1,69 +1,85 @@
-"""Dependency aliases: one SQLAlchemy session per request, the participant from its cookie."""
+"""The typed application state (Services) and the dependency aliases handlers declare.
+
+create_app builds one Services and keeps it as app.state.services; the lifespan sets `runtime`
+once, after startup has solved the study, and nothing writes it again. Handlers never read
+app.state themselves: they declare one of the aliases below.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
-from typing import Annotated, Any, TypeVar
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Annotated
 
 from fastapi import Depends, Request
-from sqlalchemy import Connection
+from fastapi.templating import Jinja2Templates
+from sqlalchemy import Engine
 from sqlalchemy.orm import Session
+from sqlalchemy.orm import sessionmaker as SessionMaker
 
-from server import store
-from server.models import StudySession
-from server.runtime import StudyRuntime
+from server.admin.throttle import LoginThrottle
+from server.db.writer import Writer
+from server.participant.cache import HotPathCache
 from server.settings import Settings
-from server.writer import session_op
-
-COOKIE_NAME = "pl_session"
-T = TypeVar("T")
+from server.study.runtime import StudyRuntime
 
 
-def get_session(request: Request) -> Iterator[Session]:
+@dataclass(eq=False)
+class Services:
+    """Everything a request may use, built once per app."""
+
+    settings: Settings
+    engine: Engine
+    sessionmaker: SessionMaker[Session]  # write sessions (SQLite: BEGIN IMMEDIATE)
+    read_sessionmaker: SessionMaker[Session]  # read sessions: no write lock at BEGIN
+    writer: Writer  # every participant write: group commit (server/db/writer.py)
+    hot_cache: HotPathCache
+    templates: Jinja2Templates
+    asset_version: str
+    login_throttle: LoginThrottle
+    _runtime: StudyRuntime | None = field(default=None, repr=False)
+
+    @property
+    def runtime(self) -> StudyRuntime:
+        """The frozen study runtime: only once the lifespan's startup has run."""
+        if self._runtime is None:
+            raise RuntimeError("the study runtime is set by the app's lifespan (startup)")
+        return self._runtime
+
+    def started(self, runtime: StudyRuntime) -> None:
+        """Called by the lifespan, after startup solved the study: the only write of runtime."""
+        self._runtime = runtime
+
+
+def get_services(request: Request) -> Services:
+    services: Services = request.app.state.services
+    return services
+
+
+ServicesDep = Annotated[Services, Depends(get_services)]
+
+
+def get_db(services: ServicesDep) -> Iterator[Session]:
     """A write session (SQLite: BEGIN IMMEDIATE), closed (rolled back if open) after the request."""
-    with request.app.state.sessionmaker() as db:
+    with services.sessionmaker() as db:
         yield db
 
 
-def get_read_session(request: Request) -> Iterator[Session]:
+def get_read_db(services: ServicesDep) -> Iterator[Session]:
     """A read-only session: no write lock is taken at BEGIN (exports, dashboards)."""
-    with request.app.state.read_sessionmaker() as db:
+    with services.read_sessionmaker() as db:
         yield db
 
 
-def get_runtime(request: Request) -> StudyRuntime:
-    return request.app.state.runtime  # type: ignore[no-any-return]
+def get_runtime(services: ServicesDep) -> StudyRuntime:
+    return services.runtime
 
 
-def get_settings(request: Request) -> Settings:
-    return request.app.state.settings  # type: ignore[no-any-return]
+def get_settings(services: ServicesDep) -> Settings:
+    return services.settings
 
 
-SessionDep = Annotated[Session, Depends(get_session)]
-ReadSessionDep = Annotated[Session, Depends(get_read_session)]
+DbDep = Annotated[Session, Depends(get_db)]
+ReadDbDep = Annotated[Session, Depends(get_read_db)]
 RuntimeDep = Annotated[StudyRuntime, Depends(get_runtime)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
-
-
-def get_participant(request: Request, db: ReadSessionDep, runtime: RuntimeDep) -> StudySession:
-    """The session of the pl_session cookie, for reads (writes look it up in their operation)."""
-    return store.participant_session(db, runtime, request.cookies.get(COOKIE_NAME))
-
-
-ParticipantDep = Annotated[StudySession, Depends(get_participant)]
-
-
-async def submit(request: Request, op: Callable[[Connection], Any]) -> Any:
-    """op run by the app's writer (group commit). A StoreError it returned is raised here, after
-    the commit, so what it wrote first (a 409's submission_conflicts row) is kept; CommitFailed
-    propagates (a 503)."""
-    result = await request.app.state.writer.submit(op)
-    if isinstance(result, store.StoreError):
-        raise result
-    return result
-
-
-async def submit_orm(request: Request, fn: Callable[[Session], T]) -> T:
-    """fn(Session) run by the app's writer, its StoreError raised after the commit (submit)."""
-    result: T = await submit(request, session_op(fn, keep_on=(store.StoreError,)))
-    return result

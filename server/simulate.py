@@ -1,4 +1,6 @@
-"""Simulated participants that drive the real HTTP API (never the database).
+"""Simulated participants: an HTTP client of the participant API, nothing more. It imports no
+server module and never touches the database; it lives in server/ only so that
+`python -m server.simulate` runs wherever the server is installed.
 
     python -m server.simulate --url http://127.0.0.1:8000 --participants 20 [--observer model]
                               [--seed 0] [--concurrency 10] [--timeout 600]

@@ -99,8 +99,7 @@ class PostgresServer:
         )  # fmt: skip
         # fsync stays on: the durability story is tested on SQLite, but PG is run as deployed.
         options = (
-            f"-c listen_addresses=127.0.0.1 -p {self.port} -k {self.sockdir}"
-            " -c max_connections=200"
+            f"-c listen_addresses=127.0.0.1 -p {self.port} -k {self.sockdir} -c max_connections=200"
         )
         try:
             self._run("pg_ctl", "-D", str(self.datadir), "-l", str(self.logfile), "-o", options,
@@ -226,4 +225,3 @@ def pytest_make_collect_report(collector: pytest.Collector) -> Iterator[None]:
     if in_ci() and report.skipped and "browser" in Path(str(collector.path)).parts:
         report.outcome = "failed"
         report.longrepr = f"CI=true: browser tests may not be skipped: {report.longrepr}"
-

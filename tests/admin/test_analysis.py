@@ -11,20 +11,20 @@ import pytest
 from sqlalchemy import create_engine
 from sqlalchemy.orm import Session
 
-from server import admin_store
+from server.admin import store as admin_store
 from server.analysis import AnalysisOptions, analyze, rt_outliers
-from server.charts import questionnaire_chart
-from server.heatmaps import render_heatmap
-from server.models import (
+from server.analysis.charts import questionnaire_chart
+from server.analysis.heatmaps import render_heatmap
+from server.db.models import (
     Assignment,
     Base,
     FinalQuestionnaire,
     Participant,
+    ParticipantSession,
     Prediction,
     QuestionnaireResponse,
     Study,
-    StudySession,
-    Trajectory,
+    Trial,
 )
 
 LAYOUT = ["#######", "#S...G#", "#######"]  # start B1, goal F1: 4 moves B1 C1 D1 E1 -> F1
@@ -89,7 +89,7 @@ def build(db: Session) -> None:
         part = Participant(study_id=study.id, external_id=pid)
         db.add(part)
         db.flush()
-        sess = StudySession(
+        sess = ParticipantSession(
             public_id=f"s-{pid}", participant_id=part.id, token_hash=f"t{pid}", status=status
         )
         db.add(sess)
@@ -105,7 +105,7 @@ def build(db: Session) -> None:
             )
         )
         for pos, (maze, wrong) in enumerate(zip(MAZES, (wrong_a, wrong_b), strict=True)):
-            t = Trajectory(
+            t = Trial(
                 session_id=sess.id,
                 phase="test",
                 block=1,

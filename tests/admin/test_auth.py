@@ -11,9 +11,10 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
-from server import auth
-from server.models import AdminCredential, AdminSession, AuditRecord
-from server.routes.admin import PUBLIC_ROUTES
+from server.admin import auth
+from server.admin.throttle import LoginThrottle
+from server.admin.pages import PUBLIC_ROUTES
+from server.db.models import AdminCredential, AdminLogin, AuditRecord
 from tests.admin.conftest import ADMIN_PASSWORD, BEARER, login, new_client
 
 ADMIN_PREFIXES = ("/admin", "/api/admin")
@@ -94,7 +95,7 @@ def test_every_admin_route_refuses_anonymous_and_participant(
         checked += 1
     assert checked >= 10
     # Nothing was withdrawn or deleted by the walk.
-    with admin_app.state.sessionmaker() as db:
+    with admin_app.state.services.sessionmaker() as db:
         assert (
             db.scalars(
                 select(AuditRecord).where(AuditRecord.action.in_(["withdraw", "delete"]))
@@ -112,7 +113,7 @@ def test_bearer_token_reaches_every_get_route(client: TestClient, admin_app: Fas
 
 
 def test_password_stored_only_as_argon2_hash(client: TestClient, admin_app: FastAPI) -> None:
-    with admin_app.state.sessionmaker() as db:
+    with admin_app.state.services.sessionmaker() as db:
         rows = db.scalars(select(AdminCredential)).all()
     assert len(rows) == 1
     assert rows[0].password_hash.startswith("$argon2")
@@ -258,7 +259,7 @@ def test_login_throttled_after_five_failures(client: TestClient, admin_app: Fast
     assert r.status_code == 429
     assert 1 <= int(r.headers["retry-after"]) <= 60
     # The window moves: when the failures are older than 60 s, login works again.
-    throttle: auth.LoginThrottle = admin_app.state.admin_throttle
+    throttle: LoginThrottle = admin_app.state.services.login_throttle
     throttle.storage.reset()
     assert attempt(ADMIN_PASSWORD).status_code == 303
 
@@ -273,8 +274,8 @@ def test_idle_and_absolute_timeouts(client: TestClient, admin_app: FastAPI) -> N
     assert client.get("/api/admin/status.json").status_code == 200
 
     def age(**fields: timedelta) -> None:
-        with admin_app.state.sessionmaker() as db:
-            for row in db.scalars(select(AdminSession)):
+        with admin_app.state.services.sessionmaker() as db:
+            for row in db.scalars(select(AdminLogin)):
                 for name, delta in fields.items():
                     setattr(row, name, datetime.now(UTC) - delta)
             db.commit()
@@ -293,7 +294,7 @@ def test_lockout_lasts_60_s_from_the_fifth_failure(monkeypatch: Any) -> None:
     # Failures spread over 50 s: a plain moving window would reopen 10 s after the 5th.
     clock = {"now": 1_000_000.0}
     monkeypatch.setattr("time.time", lambda: clock["now"])
-    throttle = auth.LoginThrottle()
+    throttle = LoginThrottle()
     for _ in range(5):
         assert throttle.allowed("10.0.0.1")
         throttle.failed("10.0.0.1")

@@ -14,8 +14,13 @@ from fastapi import FastAPI
 from sqlalchemy import func, select
 
 from server import simulate
-from server.export import CODEBOOK, csv_cell
-from server.models import FinalQuestionnaire, Prediction, QuestionnaireResponse, StudySession
+from server.admin.export import CODEBOOK, csv_cell
+from server.db.models import (
+    FinalQuestionnaire,
+    ParticipantSession,
+    Prediction,
+    QuestionnaireResponse,
+)
 from tests.admin.conftest import BEARER, new_client
 
 REQUIRED = [
@@ -57,7 +62,7 @@ def populated(client, admin_app: FastAPI) -> FastAPI:  # noqa: ANN001
 
 
 def db_count(app: FastAPI, model: type) -> int:
-    with app.state.sessionmaker() as db:
+    with app.state.services.sessionmaker() as db:
         return int(db.scalar(select(func.count()).select_from(model)))
 
 
@@ -73,7 +78,7 @@ def test_csv_and_json_counts_and_columns(client, populated: FastAPI) -> None:  #
         "predictions": Prediction,
         "questionnaires": QuestionnaireResponse,
         "final": FinalQuestionnaire,
-        "sessions": StudySession,
+        "sessions": ParticipantSession,
     }
     for name, model in models.items():
         rows = read_csv(client, name)
@@ -146,15 +151,15 @@ def test_withdraw_and_delete_by_prolific_id(client, populated: FastAPI) -> None:
     mine = [s for s in status["sessions"] if s["prolific_pid"] == "prolific-abc"]
     assert mine and mine[0]["status"] == "withdrawn"
     assert c.post("/api/consent", json={}).status_code == 403  # the participant API refuses writes
-    before = db_count(populated, StudySession)
+    before = db_count(populated, ParticipantSession)
     r = client.post(
         "/api/admin/participants/delete", json={"prolific_pid": "prolific-abc"}, headers=BEARER
     )
     assert r.status_code == 200
-    assert db_count(populated, StudySession) == before - 1
-    from server.models import AuditRecord
+    assert db_count(populated, ParticipantSession) == before - 1
+    from server.db.models import AuditRecord
 
-    with populated.state.sessionmaker() as db:
+    with populated.state.services.sessionmaker() as db:
         actions = [a.action for a in db.scalars(select(AuditRecord))]
     assert "withdraw" in actions and "delete" in actions
     assert client.post("/api/admin/participants/delete", json={}, headers=BEARER).status_code == 422

@@ -39,7 +39,7 @@ def test_model_observer_matches_err_p(live_app: Callable[..., ThreadServer]) -> 
         )
         assert report.completed == N, [p.error for p in report.participants if not p.ok][:3]
         assert len({p.session_id for p in report.participants}) == N
-        runtime = server.server.config.app.state.runtime
+        runtime = server.server.config.app.state.services.runtime
         preds = httpx.get(
             f"{server.base_url}/api/admin/export/predictions.json", headers=BEARER, timeout=60
         ).json()

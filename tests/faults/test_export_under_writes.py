@@ -1,7 +1,7 @@
 """An export taken while participants keep writing is one consistent snapshot of the database.
 
 Its row count lies between the database's counts just before and just after it; and, as the one
-writer (server/writer.py) commits its batches in order and ids grow with them, its rows are
+writer (server/db/writer.py) commits its batches in order and ids grow with them, its rows are
 exactly the database's rows up to the largest id it contains: no row of that snapshot missing,
 none from a later one. On SQLite and on PostgreSQL.
 """

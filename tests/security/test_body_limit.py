@@ -22,7 +22,7 @@ TABLES = ["predictions", "page_events", "questionnaire_responses", "final_questi
 
 
 def counts(app: FastAPI) -> dict[str, int]:
-    path = app.state.engine.url.database
+    path = app.state.services.engine.url.database
     conn = sqlite3.connect(path)
     try:
         return {t: conn.execute(f"SELECT count(*) FROM {t}").fetchone()[0] for t in TABLES}

@@ -46,7 +46,7 @@ class Person:
 
 
 def db(app: FastAPI) -> sqlite3.Connection:
-    return sqlite3.connect(app.state.engine.url.database)
+    return sqlite3.connect(app.state.services.engine.url.database)
 
 
 def snapshot(app: FastAPI, session_pk: int) -> dict[str, list[tuple[Any, ...]]]:

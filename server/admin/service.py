@@ -1,0 +1,170 @@
+"""The experimenter's services: live status, withdraw/delete, the analysis of the current study.
+
+The admin routes (api.py, pages.py) parse a request, call one of these, and answer; these call
+the admin store (server/admin/store.py) for every row and the pure analysis (server/analysis/).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from datetime import datetime, timedelta
+from typing import Annotated, Any
+
+from fastapi import HTTPException
+from pydantic import BaseModel, ConfigDict, Field
+from sqlalchemy.orm import Session
+
+from server.admin import store
+from server.admin.auth import AdminPrincipal
+from server.analysis import AnalysisOptions, analyze, quality_flags
+from server.clock import iso, iso_or_none, utcnow
+from server.db.models import SessionStatus
+from server.study.runtime import StudyRuntime
+
+
+def is_abandoned(last_seen: datetime | None, now: datetime, minutes: int) -> bool:
+    """In progress but not seen for `minutes`: shown as abandoned, never stored as such."""
+    return last_seen is not None and now - last_seen > timedelta(minutes=minutes)
+
+
+def analysis_options(
+    runtime: StudyRuntime, exclude_first: bool | None, outlier_sd: float | None
+) -> AnalysisOptions:
+    """Query parameters over the config's [analysis] table (validated at startup)."""
+    defaults = runtime.config.analysis
+    ef = defaults.exclude_first_step if exclude_first is None else exclude_first
+    k = defaults.outlier_sd if outlier_sd is None else outlier_sd
+    return AnalysisOptions(exclude_first_step=ef, outlier_sd=None if k <= 0 else float(k))
+
+
+def run_analysis(db: Session, runtime: StudyRuntime, options: AnalysisOptions) -> dict[str, Any]:
+    trajectories, questionnaires, rankings, pids = store.load_analysis_rows(
+        db, config_id=runtime.config_id, content_hash=runtime.content_hash
+    )
+    mazes = list(runtime.test_mazes)
+    result = analyze(
+        trajectories,
+        questionnaires,
+        rankings,
+        model=runtime,
+        mazes=mazes,
+        goals={m: runtime.grids[m].goals for m in mazes},
+        starts={m: runtime.grids[m].start for m in mazes},
+        options=options,
+        participant_ids=pids,
+    )
+    result["study"] = {"config_id": runtime.config_id, "content_hash": runtime.content_hash}
+    result["layouts"] = {m: list(runtime.grids[m].rows) for m in mazes}
+    return result
+
+
+def status_data(db: Session, runtime: StudyRuntime, abandon_minutes: int | None) -> dict[str, Any]:
+    """The dashboard: sessions with derived status and flags, counts per policy order, studies."""
+    now = utcnow()
+    minutes = abandon_minutes or runtime.config.study.abandon_after_minutes
+    sessions = store.dashboard_sessions(db)
+    rts = store.session_rts(db)
+    pk_to_pub = {s["session_pk"]: s["session_id"] for s in sessions}
+    flags = quality_flags(
+        {pk_to_pub[pk]: rows for pk, rows in rts.items() if pk in pk_to_pub},
+        {s["session_id"]: s["blur_count"] for s in sessions},
+        analysis_options(runtime, None, None),
+    )
+    by_order: dict[str, Counter[str]] = {">".join(o): Counter() for o in runtime.policy_orders}
+    out_sessions = []
+    for s in sessions:
+        status = s["stored_status"]
+        if status == SessionStatus.IN_PROGRESS and is_abandoned(s["last_seen_at"], now, minutes):
+            status = SessionStatus.ABANDONED
+        order_name = ">".join(s["policy_order"]) if s["policy_order"] else "(none)"
+        by_order.setdefault(order_name, Counter())[status] += 1
+        f = flags.get(s["session_id"], {})
+        out_sessions.append(
+            {
+                "session_id": s["session_id"],
+                "participant_id": s["participant_id"],
+                "prolific_pid": s["prolific_pid"],
+                "study": s["study"],
+                "status": status,
+                "policy_order": order_name,
+                "current_block": s["current_block"],
+                "current_maze": s["current_maze"],
+                "current_step": s["current_step"],
+                "answered": s["answered"],
+                "total": s["total"],
+                "started_at": iso_or_none(s["started_at"]),
+                "last_seen_at": iso_or_none(s["last_seen_at"]),
+                "mean_rt_ms": f.get("mean_rt_ms"),
+                "longest_reflex_run": f.get("longest_reflex_run", 0),
+                "blur_count": s["blur_count"],
+                "flags": f.get("flags", []),
+            }
+        )
+    statuses = tuple(SessionStatus)
+    return {
+        "now": iso(now),
+        "abandon_after_minutes": minutes,
+        "totals": {k: sum(1 for s in out_sessions if s["status"] == k) for k in statuses},
+        "orders": [
+            {"order": o, **{k: c.get(k, 0) for k in statuses}, "total": sum(c.values())}
+            for o, c in by_order.items()
+        ],
+        "studies": [
+            {
+                "config_id": st.config_id,
+                "content_hash": st.content_hash,
+                "solver_version": st.solver_version,
+                "created_at": iso_or_none(st.created_at),
+            }
+            for st in store.study_rows(db)
+        ],
+        "sessions": out_sessions,
+    }
+
+
+class Target(BaseModel):
+    """Who to withdraw or delete: exactly one of the three ids."""
+
+    model_config = ConfigDict(extra="forbid")
+    session_id: Annotated[str | None, Field(max_length=64)] = None
+    participant_id: Annotated[str | None, Field(max_length=200)] = None
+    prolific_pid: Annotated[str | None, Field(max_length=200)] = None
+    reason: Annotated[str | None, Field(max_length=500)] = None
+
+
+def apply_action(
+    db: Session, principal: AdminPrincipal, action: str, target: Target
+) -> dict[str, Any]:
+    """Withdraw (status, data kept) or delete (participant and all rows), with an audit record."""
+    given = [v for v in (target.session_id, target.participant_id, target.prolific_pid) if v]
+    if len(given) != 1:
+        raise HTTPException(422, "give exactly one of session_id, participant_id, prolific_pid")
+    sessions = store.find_sessions(
+        db,
+        session_id=target.session_id,
+        participant_id=target.participant_id,
+        prolific_pid=target.prolific_pid,
+    )
+    if not sessions:
+        raise HTTPException(404, "no matching participant or session")
+    label = (
+        f"session:{target.session_id}"
+        if target.session_id
+        else f"participant:{target.participant_id}"
+        if target.participant_id
+        else f"prolific:{target.prolific_pid}"
+    )
+    ids = [s.public_id for s in sessions]
+    if action == "withdraw":
+        n = store.withdraw_sessions(db, sessions, utcnow())
+        detail = f"sessions {', '.join(ids)}; {n} newly withdrawn"
+        result: dict[str, Any] = {"withdrawn": ids}
+    else:
+        removed = store.delete_participants_of(db, sessions)
+        detail = f"participants {', '.join(removed)}; sessions {', '.join(ids)}"
+        result = {"deleted_participants": removed, "deleted_sessions": ids}
+    if target.reason:
+        detail += f"; reason: {target.reason}"
+    store.add_audit(db, principal.actor, action, label[:200], detail)
+    db.commit()
+    return result

@@ -1,0 +1,86 @@
+"""Engine and sessions: SQLite in WAL mode with synchronous=FULL (an acknowledged write survives a
+power loss), or PostgreSQL through APP_DATABASE_URL (postgresql+psycopg://...)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Engine, create_engine, event, text
+from sqlalchemy.engine import make_url
+from sqlalchemy.orm import Session, sessionmaker
+
+from server.db.models import Base
+
+# Execution option read by the "begin" listener: participant calls always write (last_seen_at),
+# so they take SQLite's write lock up front. A deferred transaction that reads and then writes can
+# fail at once with SQLITE_BUSY when another writer committed in between; busy_timeout does not
+# cover that upgrade, BEGIN IMMEDIATE does.
+BEGIN_IMMEDIATE = "pl_begin_immediate"
+
+
+def make_engine(url: str, *, busy_timeout_ms: int = 10_000, echo: bool = False) -> Engine:
+    """An engine for `url`; SQLite connections get their pragmas from a connect listener."""
+    parsed = make_url(url)
+    if parsed.get_backend_name() != "sqlite":
+        return create_engine(url, echo=echo, pool_pre_ping=True)
+    if parsed.database and parsed.database != ":memory:":
+        Path(parsed.database).parent.mkdir(parents=True, exist_ok=True)
+    engine = create_engine(
+        url,
+        echo=echo,
+        connect_args={"check_same_thread": False, "timeout": busy_timeout_ms / 1000},
+    )
+
+    @event.listens_for(engine, "connect")
+    def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
+        # pysqlite's own transaction emulation is off so that "begin" below decides BEGIN's kind.
+        dbapi_conn.isolation_level = None
+        cur = dbapi_conn.cursor()
+        cur.execute("PRAGMA journal_mode=WAL")
+        cur.execute("PRAGMA synchronous=FULL")
+        cur.execute("PRAGMA foreign_keys=ON")
+        cur.execute(f"PRAGMA busy_timeout={int(busy_timeout_ms)}")
+        cur.close()
+
+    @event.listens_for(engine, "begin")
+    def _sqlite_begin(conn: Any) -> None:
+        immediate = conn.get_execution_options().get(BEGIN_IMMEDIATE, False)
+        conn.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
+
+    return engine
+
+
+def make_sessionmakers(engine: Engine) -> tuple[sessionmaker[Session], sessionmaker[Session]]:
+    """(write, read): write sessions take SQLite's write lock at BEGIN; read sessions do not."""
+    write_engine = engine.execution_options(**{BEGIN_IMMEDIATE: True})
+    write = sessionmaker(bind=write_engine, expire_on_commit=False)
+    read = sessionmaker(bind=engine, expire_on_commit=False)
+    return write, read
+
+
+# pg_advisory_xact_lock key: one startup at a time creates the tables.
+_CREATE_TABLES_LOCK = 7_099_999
+
+
+def create_tables(engine: Engine) -> None:
+    """Create every table of server.models that does not exist yet (no migrations).
+
+    Several workers start at once. Without a lock two of them can both see a table missing and
+    the second CREATE fails, killing that worker: PostgreSQL takes an advisory lock, SQLite the
+    write lock up front (BEGIN IMMEDIATE: a deferred transaction that read first could not wait
+    for it, it would fail at once with "database is locked").
+    """
+    with engine.execution_options(**{BEGIN_IMMEDIATE: True}).begin() as conn:
+        if conn.dialect.name == "postgresql":
+            conn.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": _CREATE_TABLES_LOCK})
+        Base.metadata.create_all(conn)
+
+
+def sqlite_pragmas(engine: Engine) -> dict[str, Any]:
+    """The pragmas in force on a fresh connection (tests and the admin's health page read them)."""
+    with engine.connect() as conn:
+        return {
+            name: conn.exec_driver_sql(f"PRAGMA {name}").scalar()
+            for name in ("journal_mode", "synchronous", "foreign_keys", "busy_timeout")
+        }

@@ -1,0 +1,291 @@
+"""The data model shared by the participant study and the experimenter's side (SQLAlchemy 2).
+
+Every row a participant produces carries the client's UUID (`client_id`, UNIQUE) and a natural key
+with a UNIQUE constraint, so that a retried POST can never store a second row: the database, not
+the handler, is the last line of defence against duplicates.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from enum import StrEnum
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    Boolean,
+    DateTime,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    String,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+from server.clock import utcnow
+
+
+class SessionStatus(StrEnum):
+    """A participant session's status. ABANDONED is derived (in progress, not seen for the
+    study's abandon_after_minutes) and never stored."""
+
+    IN_PROGRESS = "in_progress"
+    COMPLETED = "completed"
+    WITHDRAWN = "withdrawn"
+    ABANDONED = "abandoned"
+
+
+class Base(DeclarativeBase):
+    type_annotation_map = {dict[str, Any]: JSON, list[Any]: JSON}
+
+
+class Study(Base):
+    """One study config as it was when data was collected (config id + SHA-256 of its content)."""
+
+    __tablename__ = "studies"
+    __table_args__ = (UniqueConstraint("config_id", "content_hash"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    config_id: Mapped[str] = mapped_column(String(100))  # e.g. "paper-v1"
+    content_hash: Mapped[str] = mapped_column(String(64))
+    config_text: Mapped[str] = mapped_column(Text)  # the TOML file, verbatim
+    solver_version: Mapped[str] = mapped_column(String(40))
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+    participants: Mapped[list[Participant]] = relationship(back_populates="study")
+
+
+class Participant(Base):
+    """A person, known by the external id of the entry URL (`participant` or `PROLIFIC_PID`)."""
+
+    __tablename__ = "participants"
+    __table_args__ = (UniqueConstraint("study_id", "external_id"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"))
+    external_id: Mapped[str] = mapped_column(String(200))
+    prolific_pid: Mapped[str | None] = mapped_column(String(200))
+    prolific_study_id: Mapped[str | None] = mapped_column(String(200))
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+    study: Mapped[Study] = relationship(back_populates="participants")
+    sessions: Mapped[list[ParticipantSession]] = relationship(
+        back_populates="participant", cascade="all, delete-orphan"
+    )
+
+
+class ParticipantSession(Base):
+    """One run through the study. Its cookie token is stored only as a SHA-256 hash."""
+
+    __tablename__ = "sessions"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    public_id: Mapped[str] = mapped_column(String(36), unique=True)  # uuid4, exported as session_id
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participants.id", ondelete="CASCADE"))
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    # in_progress | completed | withdrawn ("abandoned" is derived from last_seen_at, never stored)
+    status: Mapped[str] = mapped_column(String(20), default=SessionStatus.IN_PROGRESS)
+    prolific_session_id: Mapped[str | None] = mapped_column(String(200))
+    user_agent: Mapped[str | None] = mapped_column(String(500))
+    started_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    last_seen_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    consented_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    completed_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    withdrawn_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    completion_code: Mapped[str | None] = mapped_column(String(64))
+
+    participant: Mapped[Participant] = relationship(back_populates="sessions")
+    assignment: Mapped[Assignment | None] = relationship(
+        back_populates="session", cascade="all, delete-orphan", uselist=False
+    )
+    trials: Mapped[list[Trial]] = relationship(
+        back_populates="session", cascade="all, delete-orphan", order_by="Trial.id"
+    )
+
+    @property
+    def consented(self) -> bool:
+        return self.consented_at is not None
+
+
+class Assignment(Base):
+    """The randomisation drawn for a session, all of it from `seed`, stored before anything is
+    shown."""
+
+    __tablename__ = "assignments"
+
+    session_id: Mapped[int] = mapped_column(
+        ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    order_index: Mapped[int] = mapped_column(Integer)  # which of the balanced policy orders
+    policy_order: Mapped[list[Any]] = mapped_column(JSON)  # ["mdp_b", "mdp_s", "pred_action"]
+    maze_orders: Mapped[list[Any]] = mapped_column(JSON)  # one list of maze names per block
+    robot_colors: Mapped[list[Any]] = mapped_column(JSON)  # one color name per block
+    seed: Mapped[int] = mapped_column(BigInteger)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+    session: Mapped[ParticipantSession] = relationship(back_populates="assignment")
+
+
+class Trial(Base):
+    """One trial: the robot's path for one maze of one session (table "trajectories"), sampled
+    from its block's policy on the server."""
+
+    __tablename__ = "trajectories"
+    __table_args__ = (UniqueConstraint("session_id", "block", "maze_position"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"))
+    phase: Mapped[str] = mapped_column(String(10))  # practice | test
+    block: Mapped[int] = mapped_column(Integer)  # 0 = practice, then 1..n_blocks
+    maze_position: Mapped[int] = mapped_column(Integer)  # 0-based position within the block
+    maze: Mapped[str] = mapped_column(String(50))
+    policy: Mapped[str] = mapped_column(String(30))  # mdp_s | mdp_b | pred_action | random ...
+    bias_order: Mapped[str | None] = mapped_column(String(4))  # "urdl" for mdp_b, else NULL
+    robot_color: Mapped[str] = mapped_column(String(30))
+    cells: Mapped[list[Any]] = mapped_column(JSON)  # paper cell names, start..end (moves + 1)
+    actions: Mapped[list[Any]] = mapped_column(JSON)  # the robot's action at each step (moves)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+    session: Mapped[ParticipantSession] = relationship(back_populates="trials")
+
+
+class Prediction(Base):
+    """One arrow-key prediction: the key is (trajectory, step), the retry id is client_id."""
+
+    __tablename__ = "predictions"
+    __table_args__ = (
+        UniqueConstraint("trajectory_id", "step"),
+        Index("ix_predictions_session", "session_id"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    client_id: Mapped[str] = mapped_column(String(36), unique=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"))
+    trajectory_id: Mapped[int] = mapped_column(ForeignKey("trajectories.id", ondelete="CASCADE"))
+    step: Mapped[int] = mapped_column(Integer)  # 0-based; step 0 is the maze's first response
+    cell: Mapped[str] = mapped_column(String(10))  # robot's cell when the prediction was made
+    predicted_action: Mapped[str] = mapped_column(String(5))
+    robot_action: Mapped[str] = mapped_column(String(5))
+    correct: Mapped[bool] = mapped_column(Boolean)
+    rt_ms: Mapped[float] = mapped_column(Float)  # key_ts - onset_ts
+    onset_ts: Mapped[float] = mapped_column(Float)  # rAF timestamp of the frame painting the robot
+    key_ts: Mapped[float] = mapped_column(Float)  # keydown event.timeStamp
+    time_origin: Mapped[float] = mapped_column(Float)  # performance.timeOrigin (ms since epoch)
+    early_presses: Mapped[int] = mapped_column(Integer, default=0)
+    payload_hash: Mapped[str] = mapped_column(String(64))
+    received_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class QuestionnaireResponse(Base):
+    """The 3-item Likert questionnaire after a block (1 = strongly disagree .. 7 = strongly
+    agree)."""
+
+    __tablename__ = "questionnaire_responses"
+    __table_args__ = (UniqueConstraint("session_id", "block"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    client_id: Mapped[str] = mapped_column(String(36), unique=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"))
+    block: Mapped[int] = mapped_column(Integer)
+    policy: Mapped[str] = mapped_column(String(30))
+    robot_color: Mapped[str] = mapped_column(String(30))
+    anticipation: Mapped[int] = mapped_column(Integer)
+    logic: Mapped[int] = mapped_column(Integer)
+    surprise: Mapped[int] = mapped_column(Integer)
+    payload_hash: Mapped[str] = mapped_column(String(64))
+    received_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class FinalQuestionnaire(Base):
+    """Demographics and the two rankings of the robots (stored as robot colors, best first)."""
+
+    __tablename__ = "final_questionnaires"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    client_id: Mapped[str] = mapped_column(String(36), unique=True)
+    session_id: Mapped[int] = mapped_column(
+        ForeignKey("sessions.id", ondelete="CASCADE"), unique=True
+    )
+    age: Mapped[int | None] = mapped_column(Integer)  # NULL when declined
+    age_declined: Mapped[bool] = mapped_column(Boolean, default=False)
+    gender: Mapped[str] = mapped_column(String(30))
+    gender_self_description: Mapped[str | None] = mapped_column(String(200))
+    rank_anticipation: Mapped[list[Any]] = mapped_column(JSON)  # easiest -> most difficult
+    rank_logic: Mapped[list[Any]] = mapped_column(JSON)  # most logical -> most unexpected
+    comments: Mapped[str | None] = mapped_column(Text)
+    payload_hash: Mapped[str] = mapped_column(String(64))
+    received_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class PageEvent(Base):
+    """Blur/focus, visibility, fullscreen exits, reloads, early presses: the data-quality trail."""
+
+    __tablename__ = "page_events"
+    __table_args__ = (Index("ix_page_events_session", "session_id"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    client_id: Mapped[str] = mapped_column(String(36), unique=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"))
+    kind: Mapped[str] = mapped_column(String(30))
+    block: Mapped[int | None] = mapped_column(Integer)
+    maze_position: Mapped[int | None] = mapped_column(Integer)
+    step: Mapped[int | None] = mapped_column(Integer)
+    client_ts: Mapped[float | None] = mapped_column(Float)  # performance.now() at the event
+    detail: Mapped[str | None] = mapped_column(String(500))
+    received_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class SubmissionConflict(Base):
+    """A payload refused with 409 because another one is stored under the same key: kept, not
+    lost."""
+
+    __tablename__ = "submission_conflicts"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int | None] = mapped_column(ForeignKey("sessions.id", ondelete="SET NULL"))
+    endpoint: Mapped[str] = mapped_column(String(50))
+    natural_key: Mapped[str] = mapped_column(String(200))
+    client_id: Mapped[str] = mapped_column(String(36))
+    payload: Mapped[str] = mapped_column(Text)
+    received_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class AdminCredential(Base):
+    """The admin password, only as an argon2 hash (one row)."""
+
+    __tablename__ = "admin_credentials"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    password_hash: Mapped[str] = mapped_column(String(200))
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class AdminLogin(Base):
+    """A server-side admin login session; the cookie holds a random token, stored hashed."""
+
+    __tablename__ = "admin_sessions"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    csrf_token: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    last_seen_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    revoked_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    client_address: Mapped[str | None] = mapped_column(String(100))
+
+
+class AuditRecord(Base):
+    """What an experimenter did to participant data (withdraw, delete), kept after the data goes."""
+
+    __tablename__ = "audit_log"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    actor: Mapped[str] = mapped_column(String(100))  # "admin-session:<id>" or "admin-token"
+    action: Mapped[str] = mapped_column(String(50))  # withdraw | delete | login | logout ...
+    target: Mapped[str | None] = mapped_column(String(200))  # external id / session public id
+    detail: Mapped[str | None] = mapped_column(Text)

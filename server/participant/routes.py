@@ -1,0 +1,133 @@
+"""The participant API of docs/api.md: session state, every write; identity = cookie.
+
+Every write goes through the group-commit writer (server/db/writer.py): the handler only waits, in
+the event loop, for the batch holding its operation to be committed, and the acknowledgement is
+sent after that COMMIT. One writer per process means SQLite's write lock is never fought over.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Annotated, TypeVar
+
+from fastapi import APIRouter, Depends, Request
+from fastapi.responses import JSONResponse
+from sqlalchemy.orm import Session
+
+from server.db.models import ParticipantSession
+from server.db.writer import session_op
+from server.deps import ReadDbDep, RuntimeDep, ServicesDep
+from server.errors import StoreError, Unauthorized
+from server.participant import state, writes
+from server.participant.idempotency import Ack
+from server.participant.predictions import PredictionOp
+from server.participant.schemas import (
+    CompleteIn,
+    ConsentIn,
+    EventIn,
+    FinalIn,
+    PredictionIn,
+    QuestionnaireIn,
+    parse_json_body,
+)
+from server.participant.sessions import participant_session
+
+router = APIRouter(prefix="/api", tags=["participant"])
+
+COOKIE_NAME = "pl_session"
+T = TypeVar("T")
+NO_STORE = {"Cache-Control": "no-store"}
+
+
+def get_participant(request: Request, db: ReadDbDep, runtime: RuntimeDep) -> ParticipantSession:
+    """The session of the pl_session cookie, for reads (writes look it up in their operation)."""
+    return participant_session(db, runtime, request.cookies.get(COOKIE_NAME))
+
+
+ParticipantDep = Annotated[ParticipantSession, Depends(get_participant)]
+
+
+async def submit_orm(services: ServicesDep, fn: Callable[[Session], T]) -> T:
+    """fn(Session) run by the writer; a StoreError it raised is raised after the commit, so what
+    it wrote first (a 409's submission_conflicts row) is kept."""
+    result: T = await services.writer.submit(session_op(fn, keep_on=(StoreError,)))
+    return result
+
+
+async def write(
+    request: Request, services: ServicesDep, fn: Callable[[Session, ParticipantSession], T]
+) -> T:
+    """fn(db, the cookie's session) run by the writer (submit_orm)."""
+    token = request.cookies.get(COOKIE_NAME)
+    runtime = services.runtime
+    return await submit_orm(services, lambda db: fn(db, participant_session(db, runtime, token)))
+
+
+def _ack(ack: Ack) -> JSONResponse:
+    return JSONResponse(ack.as_dict(), headers=NO_STORE)
+
+
+@router.get("/session")
+def get_session_state(db: ReadDbDep, services: ServicesDep, sess: ParticipantDep) -> JSONResponse:
+    """The resume state: protocol texts, every trial with the steps already stored, progress."""
+    body = state.session_state(db, services.runtime, sess, services.hot_cache)
+    return JSONResponse(body, headers=NO_STORE)
+
+
+@router.post("/consent")
+async def post_consent(body: ConsentIn, request: Request, services: ServicesDep) -> JSONResponse:
+    """Record consent (idempotent: the first time is kept)."""
+    return JSONResponse(await write(request, services, writes.record_consent))
+
+
+# The body is parsed by pydantic's own JSON parser (one pass in Rust) instead of a FastAPI body
+# parameter (json.loads, then validation): on the hottest route that was a measurable share of
+# its cost (docs/benchmarks.md, Load). The OpenAPI schema still documents it.
+PREDICTION_BODY = {
+    "required": True,
+    "content": {"application/json": {"schema": PredictionIn.model_json_schema()}},
+}
+
+
+@router.post("/predictions", openapi_extra={"requestBody": PREDICTION_BODY})
+async def post_prediction(request: Request, services: ServicesDep) -> JSONResponse:
+    """One arrow-key prediction; a retry gets the original acknowledgement."""
+    body = parse_json_body(PredictionIn, await request.body())
+    token = request.cookies.get(COOKIE_NAME)
+    if not token:
+        raise Unauthorized.no_session()
+    op = PredictionOp(services.runtime, services.hot_cache, token, body)
+    return _ack(await services.writer.submit(op))
+
+
+@router.post("/events")
+async def post_event(body: EventIn, request: Request, services: ServicesDep) -> JSONResponse:
+    """A page event (blur, visibility, fullscreen, reload, early press, offline)."""
+    return _ack(await write(request, services, lambda db, s: writes.record_event(db, s, body)))
+
+
+@router.post("/questionnaire")
+async def post_questionnaire(
+    body: QuestionnaireIn, request: Request, services: ServicesDep
+) -> JSONResponse:
+    """The 3-item Likert questionnaire after a block."""
+    return _ack(
+        await write(request, services, lambda db, s: writes.record_questionnaire(db, s, body))
+    )
+
+
+@router.post("/final")
+async def post_final(body: FinalIn, request: Request, services: ServicesDep) -> JSONResponse:
+    """Age, gender and the two rankings of the robots."""
+    runtime = services.runtime
+    return _ack(
+        await write(request, services, lambda db, s: writes.record_final(db, runtime, s, body))
+    )
+
+
+@router.post("/complete")
+async def post_complete(body: CompleteIn, request: Request, services: ServicesDep) -> JSONResponse:
+    """Finish: 409 listing what is missing, else the completion code and redirect URL."""
+    runtime = services.runtime
+    done = await write(request, services, lambda db, s: writes.complete(db, runtime, s))
+    return JSONResponse(done, headers=NO_STORE)

@@ -1,0 +1,116 @@
+"""Participant request bodies: extra="forbid", strict types, bounded fields (docs/api.md)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal, TypeVar
+
+from fastapi.exceptions import RequestValidationError
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    ValidationError,
+    model_validator,
+)
+
+ClientId = Annotated[
+    str,
+    StringConstraints(
+        pattern=r"^[0-9a-fA-F]{8}-[0-9a-fA-F]{4}-[0-9a-fA-F]{4}-[0-9a-fA-F]{4}-[0-9a-fA-F]{12}$"
+    ),
+]
+Key = Literal["up", "down", "left", "right"]
+Block = Annotated[int, Field(ge=0, le=100)]
+Position = Annotated[int, Field(ge=0, le=1000)]
+Step = Annotated[int, Field(ge=0, le=100_000)]
+Timestamp = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Likert = Annotated[int, Field(ge=1, le=7)]
+Color = Annotated[str, StringConstraints(max_length=50)]
+EVENT_KINDS = (
+    "blur",
+    "focus",
+    "visibility_hidden",
+    "visibility_visible",
+    "fullscreen_enter",
+    "fullscreen_exit",
+    "reload",
+    "early_press",
+    "offline",
+    "online",
+)
+
+
+class Body(BaseModel):
+    # strict: "12" is not a number and true is not 1; a typed client never sends either.
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+class ConsentIn(Body):
+    pass
+
+
+class CompleteIn(Body):
+    pass
+
+
+class PredictionIn(Body):
+    client_id: ClientId
+    block: Block
+    maze_position: Position
+    step: Step
+    key: Key
+    rt_ms: Annotated[float, Field(ge=0, le=600_000, allow_inf_nan=False)]
+    onset_ts: Timestamp
+    key_ts: Timestamp
+    time_origin: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    early_presses: Annotated[int, Field(ge=0, le=1000)] = 0
+
+
+class EventIn(Body):
+    client_id: ClientId
+    kind: Literal[EVENT_KINDS]  # type: ignore[valid-type]
+    block: Block | None = None
+    maze_position: Position | None = None
+    step: Step | None = None
+    client_ts: Timestamp | None = None
+    detail: Annotated[str, StringConstraints(max_length=500)] | None = None
+
+
+class QuestionnaireIn(Body):
+    client_id: ClientId
+    block: Annotated[int, Field(ge=1, le=100)]
+    anticipation: Likert
+    logic: Likert
+    surprise: Likert
+
+
+class FinalIn(Body):
+    client_id: ClientId
+    age: Annotated[int, Field(ge=18, le=120)] | None
+    age_declined: bool = False
+    gender: Annotated[str, StringConstraints(min_length=1, max_length=30)]
+    gender_self_description: Annotated[str, StringConstraints(max_length=200)] | None = None
+    rank_anticipation: Annotated[list[Color], Field(min_length=1, max_length=10)]
+    rank_logic: Annotated[list[Color], Field(min_length=1, max_length=10)]
+    comments: Annotated[str, StringConstraints(max_length=5000)] | None = None
+
+    @model_validator(mode="after")
+    def _age_or_declined(self) -> FinalIn:
+        if self.age_declined and self.age is not None:
+            raise ValueError("age: give an age or age_declined=true, not both")
+        if not self.age_declined and self.age is None:
+            raise ValueError("age: an integer 18..120, or null with age_declined=true")
+        return self
+
+
+B = TypeVar("B", bound=Body)
+
+
+def parse_json_body(model: type[B], raw: bytes) -> B:
+    """`raw` parsed and validated in one pass; errors as FastAPI's own body errors (loc "body")."""
+    try:
+        return model.model_validate_json(raw)
+    except ValidationError as e:
+        errors = [{**err, "loc": ("body", *err["loc"])} for err in e.errors(include_url=False)]
+        raise RequestValidationError(errors) from None

@@ -1,1 +1,0 @@
-"""HTTP routes: pages (GET /) and the participant API; the admin's routers live beside them."""

@@ -1,0 +1,367 @@
+"""The study config: one TOML file (tomllib), its [study] part validated with Pydantic at startup.
+
+The solver's tables ([mazes.NAME], [mdp_b], [solver], [firefighter.NAME]) belong to the solver; this
+module reads them only as far as the study needs (layouts, the mdp_b orderings, solve options).
+Every error names the file, the table/key and what is wrong.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from itertools import permutations
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    ValidationError,
+    model_validator,
+)
+
+from solver import Grid, LayoutError, parse_grid
+
+POLICY_NAMES = ("mdp_s", "mdp_b", "pred_action", "pred_state", "random")
+ORDER_LETTERS = "urdl"
+SOLVER_OPTIONS = {
+    "epsilon",
+    "p_slip",
+    "gamma_maze",
+    "gamma_firefighter",
+    "softmax_tau",
+    "mix_lambda",
+}
+
+Name = Annotated[str, StringConstraints(pattern=r"^[A-Za-z][A-Za-z0-9_\-]{0,49}$")]
+Html = Annotated[str, StringConstraints(max_length=20_000)]
+
+
+class ConfigError(Exception):
+    """An unusable study config: `file: [table] key: message`."""
+
+    def __init__(self, path: Path | str, key: str, message: str) -> None:
+        self.path, self.key, self.message = str(path), key, message
+        where = f" [{key}]" if key else ""
+        super().__init__(f"{path}:{where} {message}")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+class Item(_Strict):
+    name: Name
+    text: Annotated[str, StringConstraints(min_length=1, max_length=500)]
+
+
+class Choice(_Strict):
+    value: Name
+    label: Annotated[str, StringConstraints(min_length=1, max_length=200)]
+
+
+class Practice(_Strict):
+    """The learning phase: one maze, a (random) policy, cut after max_moves (about a minute)."""
+
+    enabled: bool = True
+    maze: Name = "P1"
+    layout: str | None = None  # its own layout, else the maze of that name in [mazes]
+    start: str | None = None
+    policy: str = "random"
+    max_moves: Annotated[int, Field(ge=1, le=1000)] = 40
+    robot_color: Name = "gray"
+
+
+class Texts(_Strict):
+    """Screen texts (HTML, trusted: they come from the experimenter's file). {color} in
+    block_intro_html is replaced by the robot's color name."""
+
+    consent_html: Html
+    instructions_html: Html
+    practice_intro_html: Html = ""
+    test_intro_html: Html = ""
+    block_intro_html: Html = ""
+    questionnaire_intro_html: Html = ""
+    final_intro_html: Html = ""
+    completion_html: Html = ""
+
+
+class Questionnaire(_Strict):
+    """The Likert items after each block; the schema fixes the names anticipation/logic/surprise."""
+
+    likert_labels: list[Annotated[str, StringConstraints(min_length=1, max_length=100)]]
+    items: list[Item]
+
+    @model_validator(mode="after")
+    def _check(self) -> Questionnaire:
+        if len(self.likert_labels) != 7:
+            raise ValueError(
+                f"likert_labels: 7 labels needed (a 7-point scale), got {len(self.likert_labels)}"
+            )
+        names = [i.name for i in self.items]
+        if sorted(names) != ["anticipation", "logic", "surprise"]:
+            raise ValueError(
+                f"items: anticipation, logic, surprise needed (each once), got {names}"
+            )
+        return self
+
+
+class Final(_Strict):
+    age_min: int = Field(18, ge=0, le=150)
+    age_max: int = Field(120, ge=0, le=150)
+    genders: list[Choice]
+    self_describe_value: str | None = "self_describe"  # the gender value that asks for a text
+    rank_anticipation_prompt: str = "Rank the robots from easiest to most difficult to anticipate."
+    rank_logic_prompt: str = "Rank the robots from most logical to most unexpected."
+
+    @model_validator(mode="after")
+    def _check(self) -> Final:
+        if self.age_min > self.age_max:
+            raise ValueError(f"age_min: {self.age_min} > age_max {self.age_max}")
+        values = [g.value for g in self.genders]
+        if not values or len(set(values)) != len(values):
+            raise ValueError(f"genders: non-empty with distinct values needed, got {values}")
+        return self
+
+
+class StudySection(_Strict):
+    """[study]: every protocol setting; paper.toml carries the paper's values."""
+
+    id: Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,99}$")]
+    title: Annotated[str, StringConstraints(min_length=1, max_length=200)]
+    policies: list[str]  # one per block
+    policy_orders: list[list[str]] = []  # empty -> every permutation of policies
+    # How sessions count when picking the least-used policy order: every session ("all"), only
+    # completed ones ("completed"), or completed + in progress seen within abandon_after_minutes.
+    order_balance: Literal["all", "completed", "completed_or_active"] = "completed_or_active"
+    abandon_after_minutes: int = Field(60, ge=1, le=100_000)
+    test_mazes: list[Name]
+    fixed_positions: dict[str, int] = {}  # maze -> 1-based position in every block
+    bias_sampling: Literal["uniform", "balanced"] = "balanced"
+    robot_colors: list[Name]
+    shuffle_colors: bool = True
+    colors: dict[str, Annotated[str, StringConstraints(pattern=r"^#[0-9a-fA-F]{6}$")]]
+    max_moves: int = Field(500, ge=1, le=100_000)  # safety cap on a sampled test trajectory
+    move_delay_ms: int = Field(300, ge=0, le=10_000)
+    feedback: bool = False
+    fullscreen: bool = True
+    resume_by_participant_id: bool = True
+    allow_repeat: bool = False
+    require_participant_id: bool = False
+    # Fixed code (Prolific's study-wide code), or empty for a random code per session.
+    completion_code: Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_\-]{0,64}$")] = ""
+    completion_redirect: Annotated[str, StringConstraints(max_length=500)] = (
+        ""  # "{code}" filled in
+    )
+    practice: Practice = Practice()
+    texts: Texts
+    questionnaire: Questionnaire
+    final: Final
+
+    @model_validator(mode="after")
+    def _check(self) -> StudySection:
+        if not self.policies:
+            raise ValueError("policies: at least one block policy is needed")
+        for p in self.policies:
+            if p not in POLICY_NAMES:
+                raise ValueError(
+                    f"policies: unknown policy {p!r}; expected one of {', '.join(POLICY_NAMES)}"
+                )
+        if len(set(self.policies)) != len(self.policies):
+            raise ValueError(f"policies: each policy once per participant, got {self.policies}")
+        for i, order in enumerate(self.policy_orders):
+            if sorted(order) != sorted(self.policies):
+                raise ValueError(
+                    f"policy_orders[{i}]: {order} is not a permutation of {self.policies}"
+                )
+        if not self.test_mazes or len(set(self.test_mazes)) != len(self.test_mazes):
+            raise ValueError(
+                f"test_mazes: non-empty, no maze twice in a block, got {self.test_mazes}"
+            )
+        n = len(self.test_mazes)
+        seen: dict[int, str] = {}
+        for maze, pos in self.fixed_positions.items():
+            if maze not in self.test_mazes:
+                raise ValueError(f"fixed_positions: {maze} is not one of test_mazes")
+            if not 1 <= pos <= n:
+                raise ValueError(f"fixed_positions: {maze} = {pos} is outside 1..{n}")
+            if pos in seen:
+                raise ValueError(f"fixed_positions: {seen[pos]} and {maze} both at position {pos}")
+            seen[pos] = maze
+        if len(self.robot_colors) < len(self.policies) or len(set(self.robot_colors)) != len(
+            self.robot_colors
+        ):
+            raise ValueError(
+                f"robot_colors: {len(self.policies)} distinct colors needed (one per block), "
+                f"got {self.robot_colors}"
+            )
+        for c in [*self.robot_colors, self.practice.robot_color]:
+            if c not in self.colors:
+                raise ValueError(f"colors: no CSS color for robot color {c!r}")
+        if self.practice.policy.split(":")[0] not in POLICY_NAMES:
+            raise ValueError(f"practice.policy: unknown policy {self.practice.policy!r}")
+        if self.completion_redirect and not self.completion_redirect.startswith(
+            ("https://", "http://")
+        ):
+            raise ValueError("completion_redirect: must be an http(s) URL template with {code}")
+        return self
+
+    @property
+    def orders(self) -> list[tuple[str, ...]]:
+        """The balanced policy orders (explicit, or every permutation in a stable order)."""
+        if self.policy_orders:
+            return [tuple(o) for o in self.policy_orders]
+        return list(permutations(self.policies))
+
+
+class AnalysisSection(_Strict):
+    """[analysis]: the defaults of the analysis page and analysis.json (query parameters win)."""
+
+    exclude_first_step: bool = True  # the paper: "the first response of each maze was removed"
+    # participant mean RT > overall mean + outlier_sd SD is excluded; 0 turns the rule off
+    outlier_sd: Annotated[float, Field(ge=0, le=100)] = 3.0
+
+
+class MazeEntry(BaseModel):
+    """A [mazes.NAME] table as far as the study reads it; other keys are the solver's."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+    layout: str
+    start: str | None = None
+    test_phase: bool = True
+
+
+class StudyConfig(BaseModel):
+    """The whole file: [study] strictly, the solver's tables loosely."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+    study: StudySection
+    analysis: AnalysisSection = AnalysisSection()
+    mazes: dict[str, MazeEntry] = {}
+    mdp_b: dict[str, Any] = {}
+    solver: dict[str, Any] = {}
+
+
+@dataclass(frozen=True)
+class LoadedConfig:
+    """A validated config: its text and hash, the model, parsed grids, the mdp_b orders."""
+
+    path: Path
+    text: str
+    content_hash: str
+    config: StudyConfig
+    grids: Mapping[str, Grid]  # test mazes + the practice maze
+    bias_orders: tuple[str, ...]
+    solve_options: Mapping[str, Any]  # keyword arguments of solve_policy for maze grids
+
+    @property
+    def config_id(self) -> str:
+        return self.config.study.id
+
+
+def _loc(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def load_config(path: Path | str) -> LoadedConfig:
+    """Read, parse and validate a study config; raises ConfigError naming file, key and problem."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise ConfigError(path, "", f"cannot read the study config: {e.strerror}") from e
+    text = raw.decode("utf-8", errors="replace")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(path, "", f"invalid TOML: {e}") from e
+    try:
+        config = StudyConfig.model_validate(data)
+    except ValidationError as e:
+        err = e.errors()[0]
+        more = f" (and {e.error_count() - 1} more)" if e.error_count() > 1 else ""
+        msg = err["msg"].removeprefix("Value error, ")
+        key = _loc(err["loc"])
+        # A model validator's message starts with the key it is about: move it into the location.
+        m = re.match(r"^([a-z_]+(?:\.[a-z_]+)*(?:\[\d+\])?): (.*)$", msg, re.S)
+        if m:
+            key, msg = f"{key}.{m.group(1)}" if key else m.group(1), m.group(2)
+        raise ConfigError(path, key, f"{msg}{more}") from e
+    study = config.study
+
+    grids: dict[str, Grid] = {}
+    for name in study.test_mazes:
+        entry = config.mazes.get(name)
+        if entry is None:
+            known = ", ".join(sorted(config.mazes)) or "none"
+            raise ConfigError(
+                path, "study.test_mazes", f"no [mazes.{name}] table (the file has {known})"
+            )
+        grids[name] = _grid(path, f"mazes.{name}", entry.layout, entry.start, name)
+    if study.practice.enabled:
+        p = study.practice
+        if p.layout is not None:
+            grids[p.maze] = _grid(path, "study.practice.layout", p.layout, p.start, p.maze)
+        elif p.maze in config.mazes:
+            entry = config.mazes[p.maze]
+            grids[p.maze] = _grid(
+                path, f"mazes.{p.maze}", entry.layout, p.start or entry.start, p.maze
+            )
+        else:
+            raise ConfigError(
+                path, "study.practice", f"maze {p.maze} has no layout and no [mazes.{p.maze}]"
+            )
+        if p.maze in study.test_mazes:
+            raise ConfigError(path, "study.practice.maze", f"{p.maze} is also a test maze")
+
+    orders = config.mdp_b.get("orders", [])
+    if "mdp_b" in study.policies:
+        if not isinstance(orders, list) or not orders:
+            raise ConfigError(
+                path, "mdp_b.orders", "mdp_b is a block policy but no orderings are given"
+            )
+        for o in orders:
+            if not isinstance(o, str) or sorted(o) != sorted(ORDER_LETTERS):
+                raise ConfigError(path, "mdp_b.orders", f"{o!r} is not a permutation of u r d l")
+        if len(set(orders)) != len(orders):
+            raise ConfigError(path, "mdp_b.orders", f"an ordering is listed twice: {orders}")
+
+    unknown = set(config.solver) - SOLVER_OPTIONS
+    if unknown:
+        raise ConfigError(
+            path,
+            f"solver.{sorted(unknown)[0]}",
+            f"unknown solver option; known: {', '.join(sorted(SOLVER_OPTIONS))}",
+        )
+    options = {
+        k: v
+        for k, v in config.solver.items()
+        if k in {"epsilon", "p_slip", "softmax_tau", "mix_lambda"}
+    }
+    if "gamma_maze" in config.solver:
+        options["gamma"] = config.solver["gamma_maze"]
+
+    return LoadedConfig(
+        path=path,
+        text=text,
+        content_hash=hashlib.sha256(raw).hexdigest(),
+        config=config,
+        grids=grids,
+        bias_orders=tuple(orders) if "mdp_b" in study.policies else (),
+        solve_options=options,
+    )
+
+
+def _grid(path: Path, key: str, layout: str, start: str | None, name: str) -> Grid:
+    try:
+        return parse_grid(layout, kind="maze", start=start, name=name)
+    except (LayoutError, ValueError) as e:
+        raise ConfigError(path, key, str(e)) from e

@@ -1,0 +1,3 @@
+"""The participant harness (an app on a fresh database, both backends) for the startup tests."""
+
+from tests.participant.conftest import harness, make_harness  # noqa: F401
