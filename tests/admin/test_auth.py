@@ -11,9 +11,8 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
-from server.admin import auth
-from server.admin.throttle import LoginThrottle
 from server.admin.pages import PUBLIC_ROUTES
+from server.admin.throttle import LoginThrottle
 from server.db.models import AdminCredential, AdminLogin, AuditRecord
 from tests.admin.conftest import ADMIN_PASSWORD, BEARER, login, new_client
 

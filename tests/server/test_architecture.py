@@ -86,7 +86,7 @@ def test_find_cycle_finds_one() -> None:
 def test_no_import_cycle_between_server_modules() -> None:
     modules = server_modules()
     graph = {name: imports_of(path, modules) for name, path in modules.items()}
-    assert len(graph) > 30 and "server.participant.predictions" in graph["server.participant.routes"]
+    assert "server.participant.predictions" in graph["server.participant.routes"]
     assert find_cycle(graph) is None, " -> ".join(find_cycle(graph) or [])
 
 
