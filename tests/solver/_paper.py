@@ -12,8 +12,19 @@ from solver.evaluation import config_grid
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG_PATH = REPO / "study_configs" / "paper.toml"
-# CI places shared/ beside the checkout
-TABLE1_PATH = Path(__file__).resolve().parents[3] / "shared/paper/table1.json"
+
+
+def _table1_path() -> Path:
+    """shared/paper/table1.json beside the checkout (CI), or beside an ancestor of it (a git
+    worktree such as /work/wt/NAME, whose shared/ is two levels up)."""
+    for parent in REPO.parents:
+        path = parent / "shared/paper/table1.json"
+        if path.exists():
+            return path
+    return REPO.parent / "shared/paper/table1.json"
+
+
+TABLE1_PATH = _table1_path()
 POLICY_OF = {"pi_1": "mdp_s", "pi_2": "mdp_b", "pi_3": "pred_action"}
 
 
