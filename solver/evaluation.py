@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cache, cached_property
 from typing import Any
 
 import numpy as np
@@ -24,7 +24,7 @@ from solver.policies import (
     reaches_terminal,
     solve_values,
 )
-from solver.sparse import ACTIONS, SparseMDP
+from solver.sparse import SparseMDP
 from solver.value_iteration import policy_evaluation
 
 EVAL_ETA = 1e-12
@@ -112,10 +112,14 @@ def expected_visits(
 
 @dataclass(frozen=True)
 class Trajectory:
-    """A sampled run: cells (moves + 1 names, start..end) and actions (moves names)."""
+    """A sampled run: cells (moves + 1 cell names, start..end), actions (moves action names of the
+    model: "up"... or "forward", "turn_left", "turn_right") and states (moves + 1 state keys, one
+    per cell: "C3" for mazes, "C3:full" / "C3:empty" for firefighter, "C3:N" for oriented grids).
+    A turn of the oriented robot repeats its cell in cells; states tell the headings apart."""
 
     cells: list[str]
     actions: list[str]
+    states: list[str]
 
     @property
     def moves(self) -> int:
@@ -124,18 +128,22 @@ class Trajectory:
 
 @dataclass(frozen=True, eq=False)
 class PolicySolution:
-    """A solved policy on a grid; every dict is keyed by paper cell name ("C3"), or for firefighter
-    grids by state ("C3:empty" / "C3:full").
+    """A solved policy on a grid; every dict is keyed by state key: the paper cell name ("C3") for
+    mazes, "C3:empty" / "C3:full" for firefighter grids, "C3:N" (N, E, S, W) for oriented grids.
+    Action names are the model's (`actions`): up right down left, or forward turn_left turn_right.
 
     err_p:          expected observer errors, -V^pi(s0) under the action-predictability reward
     expected_moves: expected number of moves from the start to a terminal (inf for firefighter)
     steps:          expected_moves - 1, as the paper counts (first response excluded)
     psi:            the agent's epsilon-optimal actions (its policy's support), sorted names;
-                    terminal cells list all four
+                    terminal cells list every action
     action_probs:   the agent's pi(a|s) for every action name
     cell_error:     1 - sum_a pi(a|s) pred(a|s), the probability that the observer mispredicts
     visits:         expected visits from the start (discounted for firefighter grids)
     observer_psi:   mdp_s's epsilon-optimal sets = the model observer's argmax (predicted) actions
+    task_q:         Q(s, a) of the task MDP (reward units: -0.04 a move...; discounted with the
+                    task's gamma), what a softmax observer pi(a|s) ~ exp(Q(s, a) / tau) is built
+                    from; terminal states have 0 for every action
     """
 
     policy: str
@@ -146,22 +154,27 @@ class PolicySolution:
     model: GridModel = field(repr=False)
     arrays: PolicyArrays = field(repr=False)
 
+    @property
+    def actions(self) -> tuple[str, ...]:
+        """The model's action names, in the index order of its arrays."""
+        return self.model.actions
+
     # Per-state views are built on first use: the table and the CLI need only a few of them.
     @cached_property
     def psi(self) -> dict[str, list[str]]:
-        return _action_lists(self.arrays.agent_psi, self.model.state_keys)
+        return _action_lists(self.arrays.agent_psi, self.model.state_keys, self.model.actions)
 
     @cached_property
     def observer_psi(self) -> dict[str, list[str]]:
-        return _action_lists(self.arrays.task_psi, self.model.state_keys)
+        return _action_lists(self.arrays.task_psi, self.model.state_keys, self.model.actions)
 
     @cached_property
     def action_probs(self) -> dict[str, dict[str, float]]:
-        pi = self.arrays.agent
-        return {
-            k: {ACTIONS[a]: float(pi[i, a]) for a in range(pi.shape[1])}
-            for i, k in enumerate(self.model.state_keys)
-        }
+        return _per_action(self.arrays.agent, self.model.state_keys, self.model.actions)
+
+    @cached_property
+    def task_q(self) -> dict[str, dict[str, float]]:
+        return _per_action(self.arrays.task.Q, self.model.state_keys, self.model.actions)
 
     @cached_property
     def cell_error(self) -> dict[str, float]:
@@ -189,8 +202,10 @@ def sample_trajectory(
     mdp = model.mdp
     term = mdp.terminal if mdp.terminal.size else np.zeros(mdp.n_states, dtype=bool)
     names = model.cell_names
+    keys = model.state_keys
     s = model.start_state
     cells = [names[model.state_cell[s]]]
+    states = [keys[s]]
     actions: list[str] = []
     cum_pi = np.cumsum(policy, axis=1)
     cum_p = np.cumsum(mdp.prob, axis=2)
@@ -202,22 +217,36 @@ def sample_trajectory(
         k = int(np.searchsorted(cum_p[s, a], rng.random() * cum_p[s, a, -1], side="right"))
         k = min(k, mdp.prob.shape[2] - 1)
         s = int(mdp.succ[s, a, k])
-        actions.append(ACTIONS[a])
+        actions.append(model.actions[a])
         cells.append(names[model.state_cell[s]])
-    return Trajectory(cells, actions)
+        states.append(keys[s])
+    return Trajectory(cells, actions, states)
 
 
-# sorted action names of every subset of ACTIONS, indexed by its bit mask
-_SUBSETS: tuple[tuple[str, ...], ...] = tuple(
-    tuple(sorted(a for i, a in enumerate(ACTIONS) if code >> i & 1))
-    for code in range(1 << len(ACTIONS))
-)
+@cache
+def _subsets(actions: tuple[str, ...]) -> tuple[tuple[str, ...], ...]:
+    """Sorted action names of every subset of actions, indexed by its bit mask."""
+    return tuple(
+        tuple(sorted(a for i, a in enumerate(actions) if code >> i & 1))
+        for code in range(1 << len(actions))
+    )
 
 
-def _action_lists(mask: np.ndarray, keys: list[str]) -> dict[str, list[str]]:
+def _action_lists(
+    mask: np.ndarray, keys: list[str], actions: tuple[str, ...]
+) -> dict[str, list[str]]:
     """{key: sorted action names} of a bool (S, A) mask."""
+    subsets = _subsets(actions)
     codes = (mask.astype(np.int64) << np.arange(mask.shape[1])).sum(axis=1).tolist()
-    return {k: list(_SUBSETS[c]) for k, c in zip(keys, codes, strict=True)}
+    return {k: list(subsets[c]) for k, c in zip(keys, codes, strict=True)}
+
+
+def _per_action(
+    table: np.ndarray, keys: list[str], actions: tuple[str, ...]
+) -> dict[str, dict[str, float]]:
+    """{key: {action name: value}} of a float (S, A) table."""
+    rows = table.tolist()
+    return {k: dict(zip(actions, row, strict=True)) for k, row in zip(keys, rows, strict=True)}
 
 
 def evaluate(model: GridModel, arrays: PolicyArrays, policy: str) -> PolicySolution:
@@ -249,7 +278,7 @@ def evaluate(model: GridModel, arrays: PolicyArrays, policy: str) -> PolicySolut
     )
 
 
-def solve_policies(
+def iter_solutions(
     grid: Grid,
     policies: Sequence[str],
     *,
@@ -258,13 +287,13 @@ def solve_policies(
     gamma: float | None = None,
     softmax_tau: float | None = None,
     mix_lambda: float | None = None,
-) -> dict[str, PolicySolution]:
-    """solve_policy for several policies of one grid, building the model and task solve once."""
+) -> Iterator[tuple[str, PolicySolution]]:
+    """(policy, solution) of each policy in turn, on one model and one task solve; an error raised
+    while a policy is being solved surfaces at its turn, so callers can say which it was."""
     if not epsilon > 0.0:
         raise ValueError(f"epsilon must be > 0, got {epsilon}")
     model = build_model(grid, p_slip=p_slip, gamma=gamma)
     task = solve_values(model.mdp, epsilon=epsilon)
-    out: dict[str, PolicySolution] = {}
     for i, policy in enumerate(policies):
         arrays = compute_policy(
             model.mdp,
@@ -276,9 +305,33 @@ def solve_policies(
             mix_lambda=mix_lambda,
             task=task,
             check_task=i == 0,
+            letters=model.letters,
         )
-        out[policy] = evaluate(model, arrays, policy)
-    return out
+        yield policy, evaluate(model, arrays, policy)
+
+
+def solve_policies(
+    grid: Grid,
+    policies: Sequence[str],
+    *,
+    p_slip: float = 0.5,
+    epsilon: float = DEFAULT_EPSILON,
+    gamma: float | None = None,
+    softmax_tau: float | None = None,
+    mix_lambda: float | None = None,
+) -> dict[str, PolicySolution]:
+    """solve_policy for several policies of one grid, building the model and task solve once."""
+    return dict(
+        iter_solutions(
+            grid,
+            policies,
+            p_slip=p_slip,
+            epsilon=epsilon,
+            gamma=gamma,
+            softmax_tau=softmax_tau,
+            mix_lambda=mix_lambda,
+        )
+    )
 
 
 def solve_policy(
@@ -291,11 +344,13 @@ def solve_policy(
     softmax_tau: float | None = None,
     mix_lambda: float | None = None,
 ) -> PolicySolution:
-    """Solve and score one policy ('mdp_s', 'mdp_b:urdl', 'pred_action', 'pred_state', 'random').
+    """Solve and score one policy ('mdp_s', 'mdp_b:urdl', 'pred_action', 'pred_state', 'random';
+    on an oriented grid mdp_b orders are permutations of f l r: 'mdp_b:flr').
 
-    gamma defaults to 1 (maze) or 0.99 (firefighter); p_slip is the probability of a 2-cell move
-    from a slippery cell. Raises ValueError on a bad name or option, IllDefinedProblemError (an
-    SSP whose epsilon-optimal policy is improper) or NotConvergedError (sweep limit).
+    gamma defaults to 1 (maze, oriented) or 0.99 (firefighter); p_slip is the probability of a
+    2-cell move from a slippery cell. Raises ValueError on a bad name or option,
+    IllDefinedProblemError (an SSP whose epsilon-optimal policy is improper) or NotConvergedError
+    (sweep limit).
     """
     return solve_policies(
         grid,

@@ -9,11 +9,17 @@ from dataclasses import dataclass
 from solver.errors import LayoutError
 
 WALL, NORMAL, SLIPPERY, GOAL, START, FIRE, WATER = "#", ".", "~", "G", "S", "F", "W"
-KINDS: tuple[str, ...] = ("maze", "firefighter")
+KINDS: tuple[str, ...] = ("maze", "firefighter", "oriented")
 _LEGEND = {
     "maze": {WALL, NORMAL, SLIPPERY, GOAL, START},
     "firefighter": {WALL, NORMAL, SLIPPERY, START, FIRE, WATER},
+    "oriented": {WALL, NORMAL, SLIPPERY, GOAL, START},
 }
+# Headings of the oriented robot, clockwise from North (the order of the maze's up right down left)
+HEADINGS = "NESW"
+# North: a fixed heading that says nothing about the way to the goal (the heading of the shortest
+# path's first move would make the first prediction free); overridable per grid (start_heading).
+DEFAULT_START_HEADING = "N"
 _CELL_RE = re.compile(r"^([A-Z]+)([0-9]+)$")
 
 
@@ -58,8 +64,9 @@ class Grid:
 
     rows:   the layout lines, TOP row first (as written)
     width, height: in cells; x = column (0 = left), y = row (0 = bottom), as the paper names cells
-    start:  name of the start cell; goals: terminal cells (maze) or fires (firefighter)
-    waters: water sources (firefighter only; empty for mazes)
+    start:  name of the start cell; goals: terminal cells (maze, oriented) or fires (firefighter)
+    waters: water sources (firefighter only; empty otherwise)
+    start_heading: the oriented robot's heading at the start, one of N E S W ("" for the others)
     """
 
     rows: tuple[str, ...]
@@ -70,6 +77,7 @@ class Grid:
     waters: list[str]
     width: int
     height: int
+    start_heading: str = ""
 
     def char_at(self, x: int, y: int) -> str:
         """Layout character of cell (x, y); y counts from the bottom."""
@@ -122,15 +130,34 @@ def _neighbours(x: int, y: int) -> list[tuple[int, int]]:
     return [(x, y + 1), (x + 1, y), (x, y - 1), (x - 1, y)]
 
 
-def parse_grid(text: str, *, kind: str = "maze", start: str | None = None, name: str = "") -> Grid:
+def parse_grid(
+    text: str,
+    *,
+    kind: str = "maze",
+    start: str | None = None,
+    name: str = "",
+    start_heading: str | None = None,
+) -> Grid:
     """Parse and validate a layout (first line = TOP row); LayoutError names the problem and cell.
 
-    kind:  "maze" (legend # . ~ G S) or "firefighter" (# . ~ S F W)
+    kind:  "maze" (legend # . ~ G S), "firefighter" (# . ~ S F W) or "oriented" (a maze whose
+           robot also has a heading, as the paper's Conclusion suggests; legend of the maze)
     start: paper cell name overriding the layout's S (M8 has no S mark; the paper config gives B2)
+    start_heading: oriented grids only, N E S or W (default N, DEFAULT_START_HEADING)
     """
     if kind not in KINDS:
         raise LayoutError(f"unknown grid kind {kind!r}; expected one of {', '.join(KINDS)}")
     prefix = f"{name}: " if name else ""
+    heading = ""
+    if kind == "oriented":
+        heading = DEFAULT_START_HEADING if start_heading is None else start_heading
+        if not (isinstance(heading, str) and len(heading) == 1 and heading in HEADINGS):
+            raise LayoutError(f"{prefix}start heading {heading!r}: expected one of N, E, S, W")
+    elif start_heading is not None:
+        raise LayoutError(
+            f"{prefix}start heading {start_heading!r}: only oriented grids have a heading"
+        )
+    terminal_goals = kind != "firefighter"  # mazes and oriented mazes stop in a goal
     lines = [line.rstrip("\r") for line in text.strip("\n").split("\n")]
     # Trailing spaces are editing noise, not cells; leading ones would shift columns, so keep them.
     lines = [line.rstrip() for line in lines]
@@ -199,11 +226,11 @@ def parse_grid(text: str, *, kind: str = "maze", start: str | None = None, name:
             )
         start_xy = starts[0]
 
-    goal_ch = GOAL if kind == "maze" else FIRE
+    goal_ch = GOAL if terminal_goals else FIRE
     goals = find(goal_ch)
     waters = find(WATER) if kind == "firefighter" else []
     if not goals:
-        what = "no goal: no 'G' cell" if kind == "maze" else "no goal: no fire 'F' cell"
+        what = "no goal: no 'G' cell" if terminal_goals else "no goal: no fire 'F' cell"
         raise LayoutError(f"{prefix}{what}")
     if kind == "firefighter" and not waters:
         raise LayoutError(f"{prefix}no water source: no 'W' cell")
@@ -217,7 +244,7 @@ def parse_grid(text: str, *, kind: str = "maze", start: str | None = None, name:
     queue = deque([start_xy])
     while queue:
         x, y = queue.popleft()
-        if kind == "maze" and lines[height - 1 - y][x] == GOAL:
+        if terminal_goals and lines[height - 1 - y][x] == GOAL:
             continue  # the agent stops in a terminal cell
         for nxt in _neighbours(x, y):
             if is_open(*nxt) and nxt not in seen:
@@ -225,7 +252,7 @@ def parse_grid(text: str, *, kind: str = "maze", start: str | None = None, name:
                 queue.append(nxt)
     targets = goals + waters
     unreachable = [g for g in targets if g not in seen]
-    if kind == "maze" and len(unreachable) == len(goals):
+    if terminal_goals and len(unreachable) == len(goals):
         g = goals[0]
         raise LayoutError(
             f"{prefix}line {height - g[1]}, cell {cell_name(*g)}: goal unreachable from the start"
@@ -257,4 +284,5 @@ def parse_grid(text: str, *, kind: str = "maze", start: str | None = None, name:
         waters=[cell_name(x, y) for x, y in waters],
         width=width,
         height=height,
+        start_heading=heading,
     )

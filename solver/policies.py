@@ -1,7 +1,8 @@
 """MDP-s, MDP-b(order), pOAMDP action/state predictability policies, and the softmax observer.
 
-Every policy is an (S, A) array of action probabilities over the solver's ACTIONS order; terminal
-rows are uniform (the agent never acts there; the figures draw all four arrows).
+Every policy is an (S, A) array of action probabilities over the model's action order (ACTIONS for
+mazes and firefighter grids, ORIENTED_ACTIONS for the oriented robot); terminal rows are uniform
+(the agent never acts there; the figures draw all four arrows).
 """
 
 from __future__ import annotations
@@ -11,13 +12,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from solver.errors import IllDefinedProblemError
-from solver.sparse import SparseMDP
+from solver.sparse import ACTION_LETTERS, SparseMDP
 from solver.value_iteration import ValueResult, value_iteration
 
 DEFAULT_EPSILON = 1e-3
 # Beliefs are sums of products of rational probabilities: ties are equal up to rounding only.
 TIE_TOLERANCE = 1e-9
-ACTION_LETTERS = "urdl"  # letters of ACTIONS, in index order
 POLICY_KINDS: tuple[str, ...] = ("mdp_s", "mdp_b", "pred_action", "pred_state", "random")
 
 
@@ -55,18 +55,25 @@ def uniform_over(mask: np.ndarray) -> np.ndarray:
     return m / m.sum(axis=1, keepdims=True)
 
 
-def parse_order(order: str) -> tuple[int, ...]:
-    """'urdl' -> action indices (0, 1, 2, 3); raises ValueError unless a permutation of u r d l."""
-    if sorted(order) != sorted(ACTION_LETTERS):
+def parse_order(order: str, letters: str = ACTION_LETTERS) -> tuple[int, ...]:
+    """'urdl' -> action indices (0, 1, 2, 3); raises ValueError unless a permutation of letters
+    (the model's one letter per action: "urdl" for mazes, "flr" for the oriented robot)."""
+    if not isinstance(order, str) or sorted(order) != sorted(letters):
         raise ValueError(
-            f"mdp_b order {order!r} must be a permutation of the letters u r d l (e.g. 'urdl')"
+            f"mdp_b order {order!r} must be a permutation of the letters {' '.join(letters)}"
+            f" (e.g. {letters!r})"
         )
-    return tuple(ACTION_LETTERS.index(ch) for ch in order)
+    return tuple(letters.index(ch) for ch in order)
 
 
-def biased_policy(psi: np.ndarray, order: str, terminal: np.ndarray | None = None) -> np.ndarray:
+def biased_policy(
+    psi: np.ndarray,
+    order: str,
+    terminal: np.ndarray | None = None,
+    letters: str = ACTION_LETTERS,
+) -> np.ndarray:
     """mdp_b: the first action of psi (S, A) in the order ('urdl'...), deterministic (S, A)."""
-    idx = parse_order(order)
+    idx = parse_order(order, letters)
     pi = np.zeros(psi.shape)
     chosen = np.full(psi.shape[0], -1)
     for a in reversed(idx):
@@ -75,6 +82,14 @@ def biased_policy(psi: np.ndarray, order: str, terminal: np.ndarray | None = Non
     if terminal is not None and terminal.size:
         pi[terminal] = 1.0 / psi.shape[1]
     return pi
+
+
+def snap_ties(Q: np.ndarray, tol: float) -> np.ndarray:
+    """Q (S, A) with every value within tol of its row's max raised to the max: ties of V* that
+    value iteration left unequal by its own error (~1e-9 on the firefighter grids, where gamma < 1
+    stops VI before values are exact) would otherwise decide a softmax observer's argmax."""
+    top = Q.max(axis=1, keepdims=True)
+    return np.where(Q >= top - tol, top, Q)
 
 
 def softmax_policy(Q: np.ndarray, tau: float, terminal: np.ndarray | None = None) -> np.ndarray:
@@ -255,8 +270,9 @@ class PolicyArrays:
     pred_value: ValueResult | None
 
 
-def split_policy_name(policy: str) -> tuple[str, str | None]:
-    """'mdp_b:urdl' -> ('mdp_b', 'urdl'); raises ValueError on an unknown name or order."""
+def split_policy_name(policy: str, letters: str = ACTION_LETTERS) -> tuple[str, str | None]:
+    """'mdp_b:urdl' -> ('mdp_b', 'urdl'); raises ValueError on an unknown name or order (a
+    permutation of letters, the model's order alphabet)."""
     kind, _, arg = policy.partition(":")
     if kind not in POLICY_KINDS:
         raise ValueError(
@@ -265,8 +281,8 @@ def split_policy_name(policy: str) -> tuple[str, str | None]:
         )
     if kind == "mdp_b":
         if not arg:
-            raise ValueError("policy mdp_b needs an order, e.g. mdp_b:urdl")
-        parse_order(arg)
+            raise ValueError(f"policy mdp_b needs an order, e.g. mdp_b:{letters}")
+        parse_order(arg, letters)
         return kind, arg
     if arg:
         raise ValueError(f"policy {kind!r} takes no ':' argument (got {policy!r})")
@@ -284,12 +300,13 @@ def compute_policy(
     mix_lambda: float | None = None,
     task: ValueResult | None = None,
     check_task: bool = True,
+    letters: str = ACTION_LETTERS,
 ) -> PolicyArrays:
     """Solve the task MDP and derive the named policy (S, A); raises IllDefinedProblemError when an
     SSP's epsilon-optimal policy is improper. hits_wall (S, A) is needed by 'random' only; task, the
     task's ValueResult when already solved (several policies of one grid share it), check_task
-    False when its properness was already checked."""
-    kind, order = split_policy_name(policy)
+    False when its properness was already checked; letters, the model's mdp_b order alphabet."""
+    kind, order = split_policy_name(policy, letters)
     term = mdp.terminal if mdp.terminal.size else np.zeros(mdp.n_states, dtype=bool)
     if task is None:
         task = solve_values(mdp, epsilon=epsilon)
@@ -297,13 +314,17 @@ def compute_policy(
     if check_task:
         check_proper(mdp, task_psi, start=start, what="task policy (mdp_s)")
     mdp_s = uniform_over(task_psi)
-    observer = mdp_s if softmax_tau is None else softmax_policy(task.Q, softmax_tau, term)
+    if softmax_tau is None:
+        observer = mdp_s
+    else:
+        # VI leaves V within epsilon / 1000 of V* (default_eta): closer Q values are ties
+        observer = softmax_policy(snap_ties(task.Q, 2e-3 * epsilon), softmax_tau, term)
     pred_value = None
     if kind == "mdp_s":
         agent_psi, agent = task_psi, mdp_s
     elif kind == "mdp_b":
         assert order is not None
-        agent = biased_policy(task_psi, order, term)
+        agent = biased_policy(task_psi, order, term, letters)
         agent_psi = agent > 0.0
     elif kind == "random":
         if hits_wall is None:

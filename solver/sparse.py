@@ -8,7 +8,12 @@ from dataclasses import dataclass
 import numpy as np
 
 ACTIONS: tuple[str, ...] = ("up", "right", "down", "left")
-"""Action index order used by every array in the solver (letters u, r, d, l in mdp_b orders)."""
+"""Action index order of the maze and firefighter models (letters u, r, d, l in mdp_b orders)."""
+ACTION_LETTERS = "urdl"
+
+ORIENTED_ACTIONS: tuple[str, ...] = ("forward", "turn_left", "turn_right")
+"""Action index order of the oriented robot's model (letters f, l, r in mdp_b orders)."""
+ORIENTED_LETTERS = "flr"
 
 
 @dataclass(frozen=True)
