@@ -3,22 +3,27 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import cache, cached_property
-from typing import Any
 
 import numpy as np
 
+# The config readers lived here; re-exported for the callers that import them from here.
+from solver.config import (  # noqa: F401
+    DEFAULT_ORDERS,
+    config_grid,
+    config_orders,
+    solve_options,
+)
 from solver.errors import NotConvergedError
-from solver.grid import Grid, parse_grid
+from solver.grid import Grid
 from solver.models import GridModel, build_model
 from solver.policies import (
     DEFAULT_EPSILON,
     PolicyArrays,
     action_prediction,
     compute_policy,
-    parse_order,
     prediction_reward,
     reachable_from,
     reaches_terminal,
@@ -31,8 +36,6 @@ EVAL_ETA = 1e-12
 VISIT_TOL = 1e-13
 FAST_SWEEPS = 64
 DENSE_LIMIT = 3000
-DEFAULT_ORDERS: tuple[str, ...] = ("urdl", "rudl", "drul", "lurd")  # as study_configs/paper.toml
-TABLE_POLICIES: tuple[str, ...] = ("mdp_s", "mdp_b", "pred_action")
 
 
 def _reachable_system(
@@ -361,121 +364,3 @@ def solve_policy(
         softmax_tau=softmax_tau,
         mix_lambda=mix_lambda,
     )[policy]
-
-
-# ---- the paper's table, from a config dict (TOML already parsed by the caller) ----------------
-
-
-def _solver_options(config: Mapping[str, Any]) -> dict[str, Any]:
-    opts = dict(config.get("solver", {}))
-    unknown = set(opts) - {
-        "epsilon",
-        "p_slip",
-        "gamma_maze",
-        "gamma_firefighter",
-        "softmax_tau",
-        "mix_lambda",
-    }
-    if unknown:
-        raise ValueError(f"[solver]: unknown option(s) {', '.join(sorted(unknown))}")
-    return opts
-
-
-def config_orders(config: Mapping[str, Any]) -> tuple[str, ...]:
-    """The mdp_b orderings of [mdp_b] orders (default DEFAULT_ORDERS), validated."""
-    raw = config.get("mdp_b", {}).get("orders", DEFAULT_ORDERS)
-    if not isinstance(raw, (list, tuple)) or not all(isinstance(o, str) for o in raw):
-        raise ValueError('[mdp_b] orders must be a list of strings such as "urdl"')
-    if not raw:
-        raise ValueError("[mdp_b] orders is empty")
-    for o in raw:
-        try:
-            parse_order(o)
-        except ValueError as exc:
-            raise ValueError(f"[mdp_b] orders: {exc}") from None
-    return tuple(raw)
-
-
-def config_grid(config: Mapping[str, Any], name: str) -> Grid:
-    """Parse grid `name` of a config dict ([mazes.NAME] or [firefighter.NAME])."""
-    for table, kind in (("mazes", "maze"), ("firefighter", "firefighter")):
-        section = config.get(table, {})
-        if not isinstance(section, Mapping):
-            raise ValueError(f"[{table}] must be a table of grids")
-        entry = section.get(name)
-        if entry is None:
-            continue
-        where = f"[{table}.{name}]"
-        if not isinstance(entry, Mapping):
-            raise ValueError(f"{where} must be a table with a 'layout'")
-        layout, start = entry.get("layout"), entry.get("start")
-        if not isinstance(layout, str):
-            raise ValueError(f"{where}: 'layout' must be a string (a ''' block of rows)")
-        if start is not None and not isinstance(start, str):
-            raise ValueError(f"{where}: 'start' must be a cell name such as \"B2\"")
-        for flag in ("test_phase", "reconstruction"):
-            if flag in entry and not isinstance(entry[flag], bool):
-                raise ValueError(f"{where}: '{flag}' must be true or false")
-        return parse_grid(layout, kind=kind, start=start, name=name)
-    known = [n for t in ("mazes", "firefighter") for n in config.get(t, {})]
-    raise ValueError(f"unknown maze {name!r}; the config has {', '.join(known) or 'none'}")
-
-
-def solve_options(config: Mapping[str, Any], kind: str) -> dict[str, Any]:
-    """Keyword arguments of solve_policy from the [solver] table for a grid kind."""
-    opts = _solver_options(config)
-    out: dict[str, Any] = {}
-    for key in ("epsilon", "p_slip", "softmax_tau", "mix_lambda"):
-        if key in opts:
-            out[key] = opts[key]
-    g = opts.get("gamma_maze" if kind == "maze" else "gamma_firefighter")
-    if g is not None:
-        out["gamma"] = g
-    return out
-
-
-def table_rows(
-    grids: Sequence[Grid], orders: Sequence[str], options: Mapping[str, Any] | None = None
-) -> list[dict[str, Any]]:
-    """Rows {"maze", "policy", "steps", "err_p"} per grid x (mdp_s, mdp_b, pred_action); mdp_b is
-    the mean over orders (steps too: every ordering has the same length when psi is optimal)."""
-    options = dict(options or {})
-    rows: list[dict[str, Any]] = []
-    for grid in grids:
-        names = ["mdp_s", *(f"mdp_b:{o}" for o in orders), "pred_action"]
-        sols = solve_policies(grid, names, **options)
-        for policy in TABLE_POLICIES:
-            if policy == "mdp_b":
-                group = [sols[f"mdp_b:{o}"] for o in orders]
-                steps = float(np.mean([s.steps for s in group]))
-                err = float(np.mean([s.err_p for s in group]))
-            else:
-                steps, err = sols[policy].steps, sols[policy].err_p
-            rows.append(
-                {
-                    "maze": grid.name,
-                    "policy": policy,
-                    "steps": _tidy_steps(steps),
-                    "err_p": _tidy(err),
-                }
-            )
-    return rows
-
-
-def _tidy(x: float) -> float:
-    """Round away solver noise (below 1e-9) so exact table values print as in the paper."""
-    return round(x, 9) + 0.0 if math.isfinite(x) else x
-
-
-def _tidy_steps(x: float) -> float | int:
-    """Counted steps as an int when whole (the paper's 15), else the expectation."""
-    r = _tidy(x)
-    return int(r) if math.isfinite(r) and r == int(r) else r
-
-
-def policy_table(config: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """The paper's Table 1 model columns for every test-phase maze ([mazes.X] test_phase = true)."""
-    mazes = config.get("mazes", {})
-    names = [n for n, entry in mazes.items() if entry.get("test_phase", False)]
-    grids = [config_grid(config, n) for n in names]
-    return table_rows(grids, config_orders(config), solve_options(config, "maze"))
