@@ -2,11 +2,14 @@
 
     .venv/bin/python benchmarks/solver_bench.py          # sides 32..1000 (several minutes)
     .venv/bin/python benchmarks/solver_bench.py --quick  # sides 32..316, fewer repeats (< 1 min)
+    .venv/bin/python benchmarks/solver_bench.py --precompute  # only the maze vs oriented precompute
 
 Prints, per family and side: states, sweeps, ms per sweep, total seconds, the peer's figures, the
 ratio per sweep, and the share of this machine's single-core read bandwidth measured in the same
 run; then the whole predictability pipeline (observer VI, psi, pred_action pOAMDP, three policy
-evaluations) per family. Figures are medians of several runs: the machine is a shared 2-core box.
+evaluations) per family; and a server-style precompute of the paper's mazes M1-M5 as the maze
+robot and as the oriented robot, side by side. Figures are medians of several runs: the machine is a
+shared 2-core box.
 """
 
 from __future__ import annotations
@@ -34,8 +37,16 @@ import mdptoolbox.mdp  # noqa: E402
 import mdptoolbox.util  # noqa: E402
 
 from benchmarks.maze_families import family_mdp  # noqa: E402
-from solver import kernels  # noqa: E402
+from solver import (  # noqa: E402
+    Condition,
+    config_orders,
+    kernels,
+    parse_grid,
+    solve_conditions,
+    solve_options,
+)
 from solver.errors import NotConvergedError  # noqa: E402
+from solver.models import build_model  # noqa: E402
 from solver.sparse import SparseMDP  # noqa: E402
 from solver.value_iteration import _prepare, policy_evaluation, value_iteration  # noqa: E402
 
@@ -243,6 +254,78 @@ def cold_jit_seconds() -> float:
     return float(out.stdout.strip().splitlines()[-1])
 
 
+PRECOMPUTE_MAZES = ("M1", "M2", "M3", "M4", "M5")
+PAPER_CONFIG = Path(__file__).resolve().parents[1] / "study_configs" / "paper.toml"
+
+
+def precompute_seconds(grid, conditions, options) -> float:
+    """One server-style precompute of a grid: every condition solved (solve_conditions) and the
+    views a study reads at startup (psi, cell_error, visits) built."""
+    t = time.perf_counter()
+    for sol in solve_conditions(grid, conditions, options).values():
+        sol.psi, sol.cell_error, sol.visits  # noqa: B018 - built on first access
+    return time.perf_counter() - t
+
+
+def precompute_table(repeats: int) -> None:
+    """Paper mazes M1-M5 as the maze robot and as the oriented robot (same layouts, heading N at
+    the start): mdp_s, mdp_b (the paper's 4 orderings; the oriented default's 3), pred_action,
+    pred_state, with psi, cell_error and visits. Maze and oriented runs alternate, so load that
+    comes and goes hits both; each figure and each ratio is a median over `repeats` runs."""
+    import tomllib
+
+    with open(PAPER_CONFIG, "rb") as fh:
+        config = tomllib.load(fh)
+    families = ("mdp_s", "mdp_b", "pred_action", "pred_state")
+
+    def conditions(kind: str) -> list[Condition]:
+        orders = config_orders(config, kind)
+        return [Condition(p, p, orders=orders if p == "mdp_b" else ()) for p in families]
+
+    print(
+        "\n## precompute: paper mazes, maze robot vs oriented robot (mdp_s, mdp_b x orderings,"
+        f" pred_action, pred_state; psi, cell_error, visits; median of {repeats} runs)\n"
+    )
+    head = (
+        "| maze | maze states x actions | maze ms | oriented states x actions | oriented ms "
+        "| oriented / maze |"
+    )
+    print(head)
+    print("|" + "---|" * (head.count("|") - 1))
+    totals: dict[str, list[float]] = {"maze": [0.0] * repeats, "oriented": [0.0] * repeats}
+    for name in PRECOMPUTE_MAZES:
+        entry = config["mazes"][name]
+        grids = {
+            kind: parse_grid(entry["layout"], kind=kind, start=entry.get("start"), name=name)
+            for kind in ("maze", "oriented")
+        }
+        runs: dict[str, list[float]] = {"maze": [], "oriented": []}
+        for i in range(repeats):
+            for kind, grid in grids.items():
+                runs[kind].append(
+                    precompute_seconds(grid, conditions(kind), solve_options(config, kind))
+                )
+                totals[kind][i] += runs[kind][-1]
+        size = {k: build_model(g).mdp.succ.shape[:2] for k, g in grids.items()}
+        ratio = statistics.median(
+            o / m for o, m in zip(runs["oriented"], runs["maze"], strict=True)
+        )
+        print(
+            f"| {name} | {size['maze'][0]} x {size['maze'][1]} "
+            f"| {1e3 * statistics.median(runs['maze']):.1f} "
+            f"| {size['oriented'][0]} x {size['oriented'][1]} "
+            f"| {1e3 * statistics.median(runs['oriented']):.1f} | {ratio:.2f}x |",
+            flush=True,
+        )
+    ratio = statistics.median(
+        o / m for o, m in zip(totals["oriented"], totals["maze"], strict=True)
+    )
+    print(
+        f"| M1-M5 | | {1e3 * statistics.median(totals['maze']):.1f} | "
+        f"| {1e3 * statistics.median(totals['oriented']):.1f} | {ratio:.2f}x |"
+    )
+
+
 def fmt(x: float | None, spec: str = ".2f") -> str:
     return "—" if x is None else format(x, spec)
 
@@ -252,9 +335,22 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick", action="store_true", help="sides 32, 100, 316; fewer repeats")
     ap.add_argument("--sides", type=int, nargs="*", help="override the sides")
     ap.add_argument("--families", nargs="*", default=["rooms", "perfect"])
+    ap.add_argument(
+        "--precompute", action="store_true", help="only the maze vs oriented robot precompute"
+    )
     args = ap.parse_args(argv)
     sides = args.sides or ([32, 100, 316] if args.quick else [32, 100, 316, 1000])
     repeats = 3 if args.quick else 5
+    if args.precompute:
+        warm, how = jit_warmup()
+        print(f"JIT warm-up: {warm:.2f} s ({how}), excluded from every figure below")
+        precompute_seconds(  # the oriented model's 3-action kernels compile on first use
+            parse_grid("#####\n#S.G#\n#####", kind="oriented"),
+            [Condition(p, p) for p in ("mdp_s", "mdp_b", "pred_action", "pred_state")],
+            {},
+        )
+        precompute_table(9)
+        return
     peer_budget = 5.0 if args.quick else 200.0  # seconds the peer may take to converge from 0
     jacobi_budget = 3.0 if args.quick else 60.0
 
@@ -371,6 +467,7 @@ def main(argv: list[str] | None = None) -> None:
             f"pred_action {med['err_p pred_action']:.3f}; median of {len(runs)}]",
             flush=True,
         )
+    precompute_table(repeats)
 
 
 if __name__ == "__main__":
