@@ -141,7 +141,7 @@ def parse_grid(
     """Parse and validate a layout (first line = TOP row); LayoutError names the problem and cell.
 
     kind:  "maze" (legend # . ~ G S), "firefighter" (# . ~ S F W) or "oriented" (a maze whose
-           robot also has a heading, as the paper's Conclusion suggests; legend of the maze)
+           robot also has a heading, as the paper's Discussion suggests; legend of the maze)
     start: paper cell name overriding the layout's S (M8 has no S mark; the paper config gives B2)
     start_heading: oriented grids only, N E S or W (default N, DEFAULT_START_HEADING)
     """

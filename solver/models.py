@@ -7,7 +7,7 @@ absorbing with reward 0.  Slippery cell: with probability p_slip the move goes 2
 cell passed over is a plain free cell (not a goal, fire or water, where the move stops) and the
 second cell is not a wall; otherwise 1 cell.
 
-Oriented robot (the paper's Conclusion): state = (cell, heading N/E/S/W), actions forward,
+Oriented robot (the paper's Discussion): state = (cell, heading N/E/S/W), actions forward,
 turn_left, turn_right; the reward is unchanged, so every action costs the move cost (a turn too);
 forward moves like the maze's move in the heading's direction (bump, goal, slip alike); a turn keeps
 the cell, turns the heading by 90 degrees and never slips.

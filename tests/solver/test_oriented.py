@@ -1,4 +1,4 @@
-"""The oriented robot (the paper's Conclusion): invariants swept over every state and action of the
+"""The oriented robot (the paper's Discussion): invariants swept over every state and action of the
 paper's mazes and of random layouts, a corridor checked by hand, and every policy family on it."""
 
 from __future__ import annotations
