@@ -303,6 +303,10 @@ def solve_conditions(
     order, then solver-key order. IllDefinedProblemError and NotConvergedError name the
     condition(s) and the grid.
     """
+    names = [c.name for c in conditions]
+    twice = [n for i, n in enumerate(names) if n in names[:i]]
+    if twice:
+        raise ValueError(f"condition {twice[0]!r} is given twice")
     base = dict(options or {})
     groups: dict[tuple[tuple[str, Any], ...], list[Condition]] = {}
     for c in conditions:

@@ -71,7 +71,7 @@ class GridModel:
     hits_wall:   bool (S, A) the action's first cell is a wall (the agent stays, reward -1)
     actions:     tuple[str]  action names in the index order of A (ACTIONS, or ORIENTED_ACTIONS)
     letters:     str         one letter per action, the alphabet of mdp_b orders ("urdl", "flr")
-    state_heading: int (S,)  heading index (0..3 = N E S W) of each state; -1 without a heading
+    state_heading: int (S,)  heading index (0..3 = N E S W) of each state (oriented; else None)
     """
 
     grid: Grid

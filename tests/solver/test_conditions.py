@@ -414,3 +414,8 @@ def test_grid_errors():
     assert e.key == "oriented.M2" and "used twice ([mazes.M2] and [oriented.M2])" in e.message
     e = raised(config_grid, c, "M42")
     assert e.key == "mazes" and str(e).startswith("unknown maze 'M42'; the config has M1, M2")
+
+
+def test_solve_conditions_refuses_a_name_given_twice():
+    with pytest.raises(ValueError, match="'a' is given twice"):
+        solve_conditions(grid("M1"), [Condition("a", "mdp_s"), Condition("a", "pred_action")])
