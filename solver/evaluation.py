@@ -3,36 +3,39 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
-from typing import Any
+from functools import cache, cached_property
 
 import numpy as np
 
+# The config readers lived here; re-exported for the callers that import them from here.
+from solver.config import (  # noqa: F401
+    DEFAULT_ORDERS,
+    config_grid,
+    config_orders,
+    solve_options,
+)
 from solver.errors import NotConvergedError
-from solver.grid import Grid, parse_grid
+from solver.grid import Grid
 from solver.models import GridModel, build_model
 from solver.policies import (
     DEFAULT_EPSILON,
     PolicyArrays,
     action_prediction,
     compute_policy,
-    parse_order,
     prediction_reward,
     reachable_from,
     reaches_terminal,
     solve_values,
 )
-from solver.sparse import ACTIONS, SparseMDP
+from solver.sparse import SparseMDP
 from solver.value_iteration import policy_evaluation
 
 EVAL_ETA = 1e-12
 VISIT_TOL = 1e-13
 FAST_SWEEPS = 64
 DENSE_LIMIT = 3000
-DEFAULT_ORDERS: tuple[str, ...] = ("urdl", "rudl", "drul", "lurd")  # as study_configs/paper.toml
-TABLE_POLICIES: tuple[str, ...] = ("mdp_s", "mdp_b", "pred_action")
 
 
 def _reachable_system(
@@ -112,10 +115,14 @@ def expected_visits(
 
 @dataclass(frozen=True)
 class Trajectory:
-    """A sampled run: cells (moves + 1 names, start..end) and actions (moves names)."""
+    """A sampled run: cells (moves + 1 cell names, start..end), actions (moves action names of the
+    model: "up"... or "forward", "turn_left", "turn_right") and states (moves + 1 state keys, one
+    per cell: "C3" for mazes, "C3:full" / "C3:empty" for firefighter, "C3:N" for oriented grids).
+    A turn of the oriented robot repeats its cell in cells; states tell the headings apart."""
 
     cells: list[str]
     actions: list[str]
+    states: list[str]
 
     @property
     def moves(self) -> int:
@@ -124,18 +131,22 @@ class Trajectory:
 
 @dataclass(frozen=True, eq=False)
 class PolicySolution:
-    """A solved policy on a grid; every dict is keyed by paper cell name ("C3"), or for firefighter
-    grids by state ("C3:empty" / "C3:full").
+    """A solved policy on a grid; every dict is keyed by state key: the paper cell name ("C3") for
+    mazes, "C3:empty" / "C3:full" for firefighter grids, "C3:N" (N, E, S, W) for oriented grids.
+    Action names are the model's (`actions`): up right down left, or forward turn_left turn_right.
 
     err_p:          expected observer errors, -V^pi(s0) under the action-predictability reward
     expected_moves: expected number of moves from the start to a terminal (inf for firefighter)
     steps:          expected_moves - 1, as the paper counts (first response excluded)
     psi:            the agent's epsilon-optimal actions (its policy's support), sorted names;
-                    terminal cells list all four
+                    terminal cells list every action
     action_probs:   the agent's pi(a|s) for every action name
     cell_error:     1 - sum_a pi(a|s) pred(a|s), the probability that the observer mispredicts
     visits:         expected visits from the start (discounted for firefighter grids)
     observer_psi:   mdp_s's epsilon-optimal sets = the model observer's argmax (predicted) actions
+    task_q:         Q(s, a) of the task MDP (reward units: -0.04 a move...; discounted with the
+                    task's gamma), what a softmax observer pi(a|s) ~ exp(Q(s, a) / tau) is built
+                    from; terminal states have 0 for every action
     """
 
     policy: str
@@ -146,22 +157,27 @@ class PolicySolution:
     model: GridModel = field(repr=False)
     arrays: PolicyArrays = field(repr=False)
 
+    @property
+    def actions(self) -> tuple[str, ...]:
+        """The model's action names, in the index order of its arrays."""
+        return self.model.actions
+
     # Per-state views are built on first use: the table and the CLI need only a few of them.
     @cached_property
     def psi(self) -> dict[str, list[str]]:
-        return _action_lists(self.arrays.agent_psi, self.model.state_keys)
+        return _action_lists(self.arrays.agent_psi, self.model.state_keys, self.model.actions)
 
     @cached_property
     def observer_psi(self) -> dict[str, list[str]]:
-        return _action_lists(self.arrays.task_psi, self.model.state_keys)
+        return _action_lists(self.arrays.task_psi, self.model.state_keys, self.model.actions)
 
     @cached_property
     def action_probs(self) -> dict[str, dict[str, float]]:
-        pi = self.arrays.agent
-        return {
-            k: {ACTIONS[a]: float(pi[i, a]) for a in range(pi.shape[1])}
-            for i, k in enumerate(self.model.state_keys)
-        }
+        return _per_action(self.arrays.agent, self.model.state_keys, self.model.actions)
+
+    @cached_property
+    def task_q(self) -> dict[str, dict[str, float]]:
+        return _per_action(self.arrays.task.Q, self.model.state_keys, self.model.actions)
 
     @cached_property
     def cell_error(self) -> dict[str, float]:
@@ -189,8 +205,10 @@ def sample_trajectory(
     mdp = model.mdp
     term = mdp.terminal if mdp.terminal.size else np.zeros(mdp.n_states, dtype=bool)
     names = model.cell_names
+    keys = model.state_keys
     s = model.start_state
     cells = [names[model.state_cell[s]]]
+    states = [keys[s]]
     actions: list[str] = []
     cum_pi = np.cumsum(policy, axis=1)
     cum_p = np.cumsum(mdp.prob, axis=2)
@@ -202,22 +220,36 @@ def sample_trajectory(
         k = int(np.searchsorted(cum_p[s, a], rng.random() * cum_p[s, a, -1], side="right"))
         k = min(k, mdp.prob.shape[2] - 1)
         s = int(mdp.succ[s, a, k])
-        actions.append(ACTIONS[a])
+        actions.append(model.actions[a])
         cells.append(names[model.state_cell[s]])
-    return Trajectory(cells, actions)
+        states.append(keys[s])
+    return Trajectory(cells, actions, states)
 
 
-# sorted action names of every subset of ACTIONS, indexed by its bit mask
-_SUBSETS: tuple[tuple[str, ...], ...] = tuple(
-    tuple(sorted(a for i, a in enumerate(ACTIONS) if code >> i & 1))
-    for code in range(1 << len(ACTIONS))
-)
+@cache
+def _subsets(actions: tuple[str, ...]) -> tuple[tuple[str, ...], ...]:
+    """Sorted action names of every subset of actions, indexed by its bit mask."""
+    return tuple(
+        tuple(sorted(a for i, a in enumerate(actions) if code >> i & 1))
+        for code in range(1 << len(actions))
+    )
 
 
-def _action_lists(mask: np.ndarray, keys: list[str]) -> dict[str, list[str]]:
+def _action_lists(
+    mask: np.ndarray, keys: list[str], actions: tuple[str, ...]
+) -> dict[str, list[str]]:
     """{key: sorted action names} of a bool (S, A) mask."""
+    subsets = _subsets(actions)
     codes = (mask.astype(np.int64) << np.arange(mask.shape[1])).sum(axis=1).tolist()
-    return {k: list(_SUBSETS[c]) for k, c in zip(keys, codes, strict=True)}
+    return {k: list(subsets[c]) for k, c in zip(keys, codes, strict=True)}
+
+
+def _per_action(
+    table: np.ndarray, keys: list[str], actions: tuple[str, ...]
+) -> dict[str, dict[str, float]]:
+    """{key: {action name: value}} of a float (S, A) table."""
+    rows = table.tolist()
+    return {k: dict(zip(actions, row, strict=True)) for k, row in zip(keys, rows, strict=True)}
 
 
 def evaluate(model: GridModel, arrays: PolicyArrays, policy: str) -> PolicySolution:
@@ -249,7 +281,7 @@ def evaluate(model: GridModel, arrays: PolicyArrays, policy: str) -> PolicySolut
     )
 
 
-def solve_policies(
+def iter_solutions(
     grid: Grid,
     policies: Sequence[str],
     *,
@@ -258,13 +290,13 @@ def solve_policies(
     gamma: float | None = None,
     softmax_tau: float | None = None,
     mix_lambda: float | None = None,
-) -> dict[str, PolicySolution]:
-    """solve_policy for several policies of one grid, building the model and task solve once."""
+) -> Iterator[tuple[str, PolicySolution]]:
+    """(policy, solution) of each policy in turn, on one model and one task solve; an error raised
+    while a policy is being solved surfaces at its turn, so callers can say which it was."""
     if not epsilon > 0.0:
         raise ValueError(f"epsilon must be > 0, got {epsilon}")
     model = build_model(grid, p_slip=p_slip, gamma=gamma)
     task = solve_values(model.mdp, epsilon=epsilon)
-    out: dict[str, PolicySolution] = {}
     for i, policy in enumerate(policies):
         arrays = compute_policy(
             model.mdp,
@@ -276,9 +308,33 @@ def solve_policies(
             mix_lambda=mix_lambda,
             task=task,
             check_task=i == 0,
+            letters=model.letters,
         )
-        out[policy] = evaluate(model, arrays, policy)
-    return out
+        yield policy, evaluate(model, arrays, policy)
+
+
+def solve_policies(
+    grid: Grid,
+    policies: Sequence[str],
+    *,
+    p_slip: float = 0.5,
+    epsilon: float = DEFAULT_EPSILON,
+    gamma: float | None = None,
+    softmax_tau: float | None = None,
+    mix_lambda: float | None = None,
+) -> dict[str, PolicySolution]:
+    """solve_policy for several policies of one grid, building the model and task solve once."""
+    return dict(
+        iter_solutions(
+            grid,
+            policies,
+            p_slip=p_slip,
+            epsilon=epsilon,
+            gamma=gamma,
+            softmax_tau=softmax_tau,
+            mix_lambda=mix_lambda,
+        )
+    )
 
 
 def solve_policy(
@@ -291,11 +347,13 @@ def solve_policy(
     softmax_tau: float | None = None,
     mix_lambda: float | None = None,
 ) -> PolicySolution:
-    """Solve and score one policy ('mdp_s', 'mdp_b:urdl', 'pred_action', 'pred_state', 'random').
+    """Solve and score one policy ('mdp_s', 'mdp_b:urdl', 'pred_action', 'pred_state', 'random';
+    on an oriented grid mdp_b orders are permutations of f l r: 'mdp_b:flr').
 
-    gamma defaults to 1 (maze) or 0.99 (firefighter); p_slip is the probability of a 2-cell move
-    from a slippery cell. Raises ValueError on a bad name or option, IllDefinedProblemError (an
-    SSP whose epsilon-optimal policy is improper) or NotConvergedError (sweep limit).
+    gamma defaults to 1 (maze, oriented) or 0.99 (firefighter); p_slip is the probability of a
+    2-cell move from a slippery cell. Raises ValueError on a bad name or option,
+    IllDefinedProblemError (an SSP whose epsilon-optimal policy is improper) or NotConvergedError
+    (sweep limit).
     """
     return solve_policies(
         grid,
@@ -306,121 +364,3 @@ def solve_policy(
         softmax_tau=softmax_tau,
         mix_lambda=mix_lambda,
     )[policy]
-
-
-# ---- the paper's table, from a config dict (TOML already parsed by the caller) ----------------
-
-
-def _solver_options(config: Mapping[str, Any]) -> dict[str, Any]:
-    opts = dict(config.get("solver", {}))
-    unknown = set(opts) - {
-        "epsilon",
-        "p_slip",
-        "gamma_maze",
-        "gamma_firefighter",
-        "softmax_tau",
-        "mix_lambda",
-    }
-    if unknown:
-        raise ValueError(f"[solver]: unknown option(s) {', '.join(sorted(unknown))}")
-    return opts
-
-
-def config_orders(config: Mapping[str, Any]) -> tuple[str, ...]:
-    """The mdp_b orderings of [mdp_b] orders (default DEFAULT_ORDERS), validated."""
-    raw = config.get("mdp_b", {}).get("orders", DEFAULT_ORDERS)
-    if not isinstance(raw, (list, tuple)) or not all(isinstance(o, str) for o in raw):
-        raise ValueError('[mdp_b] orders must be a list of strings such as "urdl"')
-    if not raw:
-        raise ValueError("[mdp_b] orders is empty")
-    for o in raw:
-        try:
-            parse_order(o)
-        except ValueError as exc:
-            raise ValueError(f"[mdp_b] orders: {exc}") from None
-    return tuple(raw)
-
-
-def config_grid(config: Mapping[str, Any], name: str) -> Grid:
-    """Parse grid `name` of a config dict ([mazes.NAME] or [firefighter.NAME])."""
-    for table, kind in (("mazes", "maze"), ("firefighter", "firefighter")):
-        section = config.get(table, {})
-        if not isinstance(section, Mapping):
-            raise ValueError(f"[{table}] must be a table of grids")
-        entry = section.get(name)
-        if entry is None:
-            continue
-        where = f"[{table}.{name}]"
-        if not isinstance(entry, Mapping):
-            raise ValueError(f"{where} must be a table with a 'layout'")
-        layout, start = entry.get("layout"), entry.get("start")
-        if not isinstance(layout, str):
-            raise ValueError(f"{where}: 'layout' must be a string (a ''' block of rows)")
-        if start is not None and not isinstance(start, str):
-            raise ValueError(f"{where}: 'start' must be a cell name such as \"B2\"")
-        for flag in ("test_phase", "reconstruction"):
-            if flag in entry and not isinstance(entry[flag], bool):
-                raise ValueError(f"{where}: '{flag}' must be true or false")
-        return parse_grid(layout, kind=kind, start=start, name=name)
-    known = [n for t in ("mazes", "firefighter") for n in config.get(t, {})]
-    raise ValueError(f"unknown maze {name!r}; the config has {', '.join(known) or 'none'}")
-
-
-def solve_options(config: Mapping[str, Any], kind: str) -> dict[str, Any]:
-    """Keyword arguments of solve_policy from the [solver] table for a grid kind."""
-    opts = _solver_options(config)
-    out: dict[str, Any] = {}
-    for key in ("epsilon", "p_slip", "softmax_tau", "mix_lambda"):
-        if key in opts:
-            out[key] = opts[key]
-    g = opts.get("gamma_maze" if kind == "maze" else "gamma_firefighter")
-    if g is not None:
-        out["gamma"] = g
-    return out
-
-
-def table_rows(
-    grids: Sequence[Grid], orders: Sequence[str], options: Mapping[str, Any] | None = None
-) -> list[dict[str, Any]]:
-    """Rows {"maze", "policy", "steps", "err_p"} per grid x (mdp_s, mdp_b, pred_action); mdp_b is
-    the mean over orders (steps too: every ordering has the same length when psi is optimal)."""
-    options = dict(options or {})
-    rows: list[dict[str, Any]] = []
-    for grid in grids:
-        names = ["mdp_s", *(f"mdp_b:{o}" for o in orders), "pred_action"]
-        sols = solve_policies(grid, names, **options)
-        for policy in TABLE_POLICIES:
-            if policy == "mdp_b":
-                group = [sols[f"mdp_b:{o}"] for o in orders]
-                steps = float(np.mean([s.steps for s in group]))
-                err = float(np.mean([s.err_p for s in group]))
-            else:
-                steps, err = sols[policy].steps, sols[policy].err_p
-            rows.append(
-                {
-                    "maze": grid.name,
-                    "policy": policy,
-                    "steps": _tidy_steps(steps),
-                    "err_p": _tidy(err),
-                }
-            )
-    return rows
-
-
-def _tidy(x: float) -> float:
-    """Round away solver noise (below 1e-9) so exact table values print as in the paper."""
-    return round(x, 9) + 0.0 if math.isfinite(x) else x
-
-
-def _tidy_steps(x: float) -> float | int:
-    """Counted steps as an int when whole (the paper's 15), else the expectation."""
-    r = _tidy(x)
-    return int(r) if math.isfinite(r) and r == int(r) else r
-
-
-def policy_table(config: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """The paper's Table 1 model columns for every test-phase maze ([mazes.X] test_phase = true)."""
-    mazes = config.get("mazes", {})
-    names = [n for n, entry in mazes.items() if entry.get("test_phase", False)]
-    grids = [config_grid(config, n) for n in names]
-    return table_rows(grids, config_orders(config), solve_options(config, "maze"))
