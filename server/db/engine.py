@@ -6,9 +6,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, create_engine, event, text
+from sqlalchemy import Connection, Engine, create_engine, event, inspect, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.schema import CreateColumn
 
 from server.db.models import Base
 
@@ -64,7 +65,8 @@ _CREATE_TABLES_LOCK = 7_099_999
 
 
 def create_tables(engine: Engine) -> None:
-    """Create every table of server.models that does not exist yet (no migrations).
+    """Create every table of server.db.models that does not exist yet, and add the columns a
+    newer release declares to tables that do (add_missing_columns): additive changes only.
 
     Several workers start at once. Without a lock two of them can both see a table missing and
     the second CREATE fails, killing that worker: PostgreSQL takes an advisory lock, SQLite the
@@ -75,6 +77,32 @@ def create_tables(engine: Engine) -> None:
         if conn.dialect.name == "postgresql":
             conn.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": _CREATE_TABLES_LOCK})
         Base.metadata.create_all(conn)
+        add_missing_columns(conn)
+
+
+def add_missing_columns(conn: Connection) -> list[str]:
+    """ALTER TABLE ... ADD COLUMN for every model column an existing table lacks; the names added.
+
+    The only schema change a release may make to a table with data: a new column that is
+    nullable or has a server_default (anything else is refused here, before any data is
+    touched). Columns are never renamed, retyped or dropped.
+    """
+    inspector = inspect(conn)
+    added: list[str] = []
+    for table in Base.metadata.sorted_tables:
+        present = {c["name"] for c in inspector.get_columns(table.name)}
+        for column in table.columns:
+            if column.name in present:
+                continue
+            if not column.nullable and column.server_default is None:
+                raise RuntimeError(
+                    f"{table.name}.{column.name}: a new column needs nullable=True or a "
+                    "server_default to be added to an existing table"
+                )
+            ddl = CreateColumn(column).compile(dialect=conn.dialect)
+            conn.execute(text(f"ALTER TABLE {table.name} ADD COLUMN {ddl}"))
+            added.append(f"{table.name}.{column.name}")
+    return added
 
 
 def sqlite_pragmas(engine: Engine) -> dict[str, Any]:

@@ -1,8 +1,7 @@
-"""The study config: one TOML file (tomllib), its [study] part validated with Pydantic at startup.
+"""The study config: one TOML file (tomllib); [study] and [analysis] validated with Pydantic at
+startup, the solver's tables by the solver's own readers (solver/config.py).
 
-The solver's tables ([mazes.NAME], [mdp_b], [solver], [firefighter.NAME]) belong to the solver; this
-module reads them only as far as the study needs (layouts, the mdp_b orderings, solve options).
-Every error names the file, the table/key and what is wrong.
+Every error names the file, the table/key and what is wrong: `file: [table] key: message`.
 """
 
 from __future__ import annotations
@@ -10,11 +9,11 @@ from __future__ import annotations
 import hashlib
 import re
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from itertools import permutations
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import (
     BaseModel,
@@ -25,18 +24,18 @@ from pydantic import (
     model_validator,
 )
 
-from solver import Grid, LayoutError, parse_grid
+from solver import (
+    POLICY_NAMES,
+    Grid,
+    LayoutError,
+    SolverConfigError,
+    config_grid,
+    config_orders,
+    parse_grid,
+    solve_options,
+)
 
-POLICY_NAMES = ("mdp_s", "mdp_b", "pred_action", "pred_state", "random")
-ORDER_LETTERS = "urdl"
-SOLVER_OPTIONS = {
-    "epsilon",
-    "p_slip",
-    "gamma_maze",
-    "gamma_firefighter",
-    "softmax_tau",
-    "mix_lambda",
-}
+T = TypeVar("T")
 
 Name = Annotated[str, StringConstraints(pattern=r"^[A-Za-z][A-Za-z0-9_\-]{0,49}$")]
 Html = Annotated[str, StringConstraints(max_length=20_000)]
@@ -227,22 +226,15 @@ class AnalysisSection(_Strict):
     outlier_sd: Annotated[float, Field(ge=0, le=100)] = 3.0
 
 
-class MazeEntry(BaseModel):
-    """A [mazes.NAME] table as far as the study reads it; other keys are the solver's."""
-
-    model_config = ConfigDict(extra="allow", frozen=True)
-    layout: str
-    start: str | None = None
-    test_phase: bool = True
-
-
 class StudyConfig(BaseModel):
-    """The whole file: [study] strictly, the solver's tables loosely."""
+    """The whole file: [study] and [analysis] strictly here; the solver's tables ([mazes.NAME],
+    [mdp_b], [solver], [firefighter.NAME], [oriented.NAME], [conditions.NAME]) are read and
+    validated by the solver's own readers (solver/config.py) in load_config."""
 
     model_config = ConfigDict(extra="allow", frozen=True)
     study: StudySection
     analysis: AnalysisSection = AnalysisSection()
-    mazes: dict[str, MazeEntry] = {}
+    mazes: dict[str, dict[str, Any]] = {}
     mdp_b: dict[str, Any] = {}
     solver: dict[str, Any] = {}
 
@@ -299,22 +291,21 @@ def load_config(path: Path | str) -> LoadedConfig:
 
     grids: dict[str, Grid] = {}
     for name in study.test_mazes:
-        entry = config.mazes.get(name)
-        if entry is None:
+        if name not in config.mazes:
             known = ", ".join(sorted(config.mazes)) or "none"
             raise ConfigError(
                 path, "study.test_mazes", f"no [mazes.{name}] table (the file has {known})"
             )
-        grids[name] = _grid(path, f"mazes.{name}", entry.layout, entry.start, name)
+        grids[name] = _solver_call(path, config_grid, data, name)
     if study.practice.enabled:
         p = study.practice
         if p.layout is not None:
-            grids[p.maze] = _grid(path, "study.practice.layout", p.layout, p.start, p.maze)
+            grids[p.maze] = _practice_grid(path, p.layout, p.start, p.maze)
         elif p.maze in config.mazes:
-            entry = config.mazes[p.maze]
-            grids[p.maze] = _grid(
-                path, f"mazes.{p.maze}", entry.layout, p.start or entry.start, p.maze
-            )
+            grids[p.maze] = _solver_call(path, config_grid, data, p.maze)
+            if p.start is not None:  # the practice's own start overrides the table's
+                layout = config.mazes[p.maze]["layout"]
+                grids[p.maze] = _practice_grid(path, layout, p.start, p.maze)
         else:
             raise ConfigError(
                 path, "study.practice", f"maze {p.maze} has no layout and no [mazes.{p.maze}]"
@@ -322,32 +313,16 @@ def load_config(path: Path | str) -> LoadedConfig:
         if p.maze in study.test_mazes:
             raise ConfigError(path, "study.practice.maze", f"{p.maze} is also a test maze")
 
-    orders = config.mdp_b.get("orders", [])
+    bias_orders: tuple[str, ...] = ()
     if "mdp_b" in study.policies:
-        if not isinstance(orders, list) or not orders:
+        if not config.mdp_b.get("orders"):
             raise ConfigError(
                 path, "mdp_b.orders", "mdp_b is a block policy but no orderings are given"
             )
-        for o in orders:
-            if not isinstance(o, str) or sorted(o) != sorted(ORDER_LETTERS):
-                raise ConfigError(path, "mdp_b.orders", f"{o!r} is not a permutation of u r d l")
-        if len(set(orders)) != len(orders):
-            raise ConfigError(path, "mdp_b.orders", f"an ordering is listed twice: {orders}")
-
-    unknown = set(config.solver) - SOLVER_OPTIONS
-    if unknown:
-        raise ConfigError(
-            path,
-            f"solver.{sorted(unknown)[0]}",
-            f"unknown solver option; known: {', '.join(sorted(SOLVER_OPTIONS))}",
-        )
-    options = {
-        k: v
-        for k, v in config.solver.items()
-        if k in {"epsilon", "p_slip", "softmax_tau", "mix_lambda"}
-    }
-    if "gamma_maze" in config.solver:
-        options["gamma"] = config.solver["gamma_maze"]
+        bias_orders = _solver_call(path, config_orders, data)
+        # A study rule, beyond the solver's: balanced sampling draws each ordering equally.
+        if len(set(bias_orders)) != len(bias_orders):
+            raise ConfigError(path, "mdp_b.orders", f"an ordering is listed twice: {bias_orders}")
 
     return LoadedConfig(
         path=path,
@@ -355,13 +330,30 @@ def load_config(path: Path | str) -> LoadedConfig:
         content_hash=hashlib.sha256(raw).hexdigest(),
         config=config,
         grids=grids,
-        bias_orders=tuple(orders) if "mdp_b" in study.policies else (),
-        solve_options=options,
+        bias_orders=bias_orders,
+        solve_options=_solver_call(path, solve_options, data, "maze"),
     )
 
 
-def _grid(path: Path, key: str, layout: str, start: str | None, name: str) -> Grid:
+def _solver_call(path: Path, reader: Callable[..., T], *args: Any) -> T:
+    """A solver config reader, its SolverConfigError as this file's ConfigError: a flat table's
+    option joins the key ([solver.turbo]); a grid's error keeps its table ([mazes.M1]) and says
+    the line and cell as the layout parser does ("M1: line 2, cell F10: ...")."""
+    try:
+        return reader(*args)
+    except SolverConfigError as e:
+        if isinstance(e.__cause__, LayoutError):
+            raise ConfigError(path, e.key, str(e.__cause__)) from e
+        key, message = e.key, e.message
+        option, sep, rest = message.partition(": ")
+        if "." not in key and sep and re.fullmatch(r"[a-z_]+", option):
+            key, message = f"{key}.{option}", rest
+        raise ConfigError(path, key, message) from e
+
+
+def _practice_grid(path: Path, layout: str, start: str | None, name: str) -> Grid:
+    """The practice maze's own layout ([study.practice] layout/start: not a solver table)."""
     try:
         return parse_grid(layout, kind="maze", start=start, name=name)
     except (LayoutError, ValueError) as e:
-        raise ConfigError(path, key, str(e)) from e
+        raise ConfigError(path, "study.practice.layout", str(e)) from e
