@@ -51,7 +51,9 @@ class Services:
         self._runtime = runtime
 
 
-def get_services(request: Request) -> Services:
+# The plain lookups are `async def`: FastAPI runs a sync dependency in its threadpool, a thread
+# hop per request that cost the prediction route about a third of its throughput.
+async def get_services(request: Request) -> Services:
     services: Services = request.app.state.services
     return services
 
@@ -71,11 +73,11 @@ def get_read_db(services: ServicesDep) -> Iterator[Session]:
         yield db
 
 
-def get_runtime(services: ServicesDep) -> StudyRuntime:
+async def get_runtime(services: ServicesDep) -> StudyRuntime:
     return services.runtime
 
 
-def get_settings(services: ServicesDep) -> Settings:
+async def get_settings(services: ServicesDep) -> Settings:
     return services.settings
 
 
