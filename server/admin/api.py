@@ -1,5 +1,6 @@
-"""/api/admin/...: live status, analysis, exports, withdraw/delete (admin session or bearer
-token). Routes only: each parses, calls server/admin/service.py or export.py, and answers."""
+"""/api/admin/...: live status, analysis, exports, withdraw/delete, manual exclusions (admin
+session or bearer token). Routes only: each parses, calls server/admin/service.py or export.py,
+and answers."""
 
 from __future__ import annotations
 
@@ -18,15 +19,19 @@ router = APIRouter(prefix="/api/admin", tags=["admin"])
 MEDIA = {"csv": "text/csv; charset=utf-8", "json": "application/json"}
 
 
+IncludeQuery = Annotated[service.Include | None, Query(description="pilot: the pilot sessions too")]
+
+
 @router.get("/status.json")
 def status(
     db: ReadDbDep,
     runtime: RuntimeDep,
     principal: AdminDep,
     abandon_after_minutes: Annotated[int | None, Query(ge=1, le=100_000)] = None,
+    include: IncludeQuery = None,
 ) -> dict[str, Any]:
     """Live dashboard data: sessions, derived status, progress, flags, counts per policy order."""
-    return service.status_data(db, runtime, abandon_after_minutes)
+    return service.status_data(db, runtime, abandon_after_minutes, include == "pilot")
 
 
 @router.get("/analysis.json")
@@ -34,13 +39,25 @@ def analysis_json(
     db: ReadDbDep,
     runtime: RuntimeDep,
     principal: AdminDep,
-    exclude_first: bool | None = None,
-    outlier_sd: Annotated[float | None, Query(ge=0, le=100)] = None,
+    query: Annotated[service.AnalysisQuery, Query()],
 ) -> dict[str, Any]:
-    """The paper's analysis of the current study: Table 1, heatmap cells, questionnaire,
-    rankings."""
-    options = service.analysis_options(runtime, exclude_first, outlier_sd)
-    return service.run_analysis(db, runtime, options)
+    """The analysis of the current study: exclusions, Table 1, heatmap cells, questionnaire,
+    rankings (query parameters override the config's [analysis] defaults)."""
+    return service.run_analysis(db, runtime, service.analysis_options(runtime, query))
+
+
+@router.post("/participants/exclude")
+def exclude(target: service.ExclusionTarget, db: DbDep, principal: AdminDep) -> dict[str, Any]:
+    """Exclude a session from the analysis (the manual rule), with a reason; audited."""
+    return service.set_manual_exclusion(db, principal, "exclude", target)
+
+
+@router.post("/participants/include")
+def include_participant(
+    target: service.ExclusionTarget, db: DbDep, principal: AdminDep
+) -> dict[str, Any]:
+    """Revoke a session's manual exclusion, with a reason; audited."""
+    return service.set_manual_exclusion(db, principal, "include", target)
 
 
 @router.post("/participants/withdraw")
@@ -56,15 +73,20 @@ def delete(target: service.Target, db: DbDep, principal: AdminDep) -> dict[str, 
 
 
 def _export_route(table: str, fmt: Literal["csv", "json"]) -> None:
-    def handler(services: ServicesDep, principal: AdminDep) -> StreamingResponse:
+    def handler(
+        services: ServicesDep, principal: AdminDep, include: IncludeQuery = None
+    ) -> StreamingResponse:
         return StreamingResponse(
-            export.stream_table(services.read_sessionmaker, table, fmt),
+            export.stream_table(services.read_sessionmaker, table, fmt, include == "pilot"),
             media_type=MEDIA[fmt],
             headers={"Content-Disposition": f'attachment; filename="{table}.{fmt}"'},
         )
 
     handler.__name__ = f"export_{table}_{fmt}"
-    handler.__doc__ = f"Streamed export of {table} as {fmt.upper()} (one row per database row)."
+    handler.__doc__ = (
+        f"Streamed export of {table} as {fmt.upper()} (one row per database row; pilot sessions "
+        "only with ?include=pilot)."
+    )
     router.add_api_route(f"/export/{table}.{fmt}", handler, methods=["GET"], name=handler.__name__)
 
 
@@ -74,12 +96,15 @@ for _table in export.TABLES:
 
 
 @router.get("/export/bundle.zip")
-def export_bundle(services: ServicesDep, principal: AdminDep) -> StreamingResponse:
-    """Every export, the codebook, the study configs, the solver version and SHA-256 per file."""
-    runtime = services.runtime
+def export_bundle(
+    services: ServicesDep, principal: AdminDep, include: IncludeQuery = None
+) -> StreamingResponse:
+    """The Psych-DS bundle: every table per study, dataset_description.json, codebook, configs,
+    the server's analysis, manifest and SHA-256 per file (pilot sessions only with
+    ?include=pilot)."""
     stamp = utcnow().strftime("%Y%m%dT%H%M%SZ")
     return StreamingResponse(
-        export.stream_bundle(services.read_sessionmaker, runtime.config_text, runtime.config_id),
+        export.stream_bundle(services.read_sessionmaker, services.runtime, include == "pilot"),
         media_type="application/zip",
         headers={"Content-Disposition": f'attachment; filename="predictability-{stamp}.zip"'},
     )

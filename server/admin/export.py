@@ -1,10 +1,14 @@
-"""Streamed exports: CSV and JSON per table, and a zip bundle with a codebook, the study configs,
-the solver version and a SHA-256 per file.
+"""Streamed exports: CSV and JSON per table, and the bundle: a Psych-DS dataset (data files per
+study, dataset_description.json, the codebook, the study configs, the server's analysis, a
+manifest and a SHA-256 per file; server/analysis/psychds.py says where each file goes and why).
 
 Each stream opens its own database session (the request's session may be closed before a
-streamed body ends) and reads with yield_per, so memory stays flat whatever the study's size.
-CSV text cells that a spreadsheet would run as a formula (leading = + - @ tab CR) get a leading
-apostrophe; numbers and booleans are written as numbers/true/false, never escaped.
+streamed body ends), reads one snapshot (SQLite's transaction; REPEATABLE READ on PostgreSQL:
+the exclusion flags and the rows they flag come from the same data) with yield_per, so memory
+stays flat whatever the study's size; only the exclusion flags need one pass over a study's test
+responses first. Pilot sessions are left out unless include_pilot. CSV text cells that a
+spreadsheet would run as a formula (leading = + - @ tab CR) get a leading apostrophe; numbers and
+booleans are written as numbers/true/false, never escaped.
 """
 
 from __future__ import annotations
@@ -20,121 +24,29 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
-from server.admin import store
+from server.admin import service, store, tables
+from server.analysis import pipeline, psychds
+from server.analysis.codebook import CODEBOOK
 from server.clock import iso, utcnow
 from server.study.registry import solver_version
+from server.study.runtime import StudyRuntime
 
 FLUSH_ROWS = 500
 SessionFactory = Callable[[], Session]
 FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r")
 
-# table -> column -> (type, unit, meaning). The codebook in the bundle is generated from this.
-CODEBOOK: dict[str, dict[str, tuple[str, str, str]]] = {
-    "predictions": {
-        "study": ("string", "", "study config id"),
-        "participant_id": ("string", "", "external participant id (participant / PROLIFIC_PID)"),
-        "session_id": ("string", "", "public session id (uuid)"),
-        "phase": ("string", "", "practice | test"),
-        "block": ("integer", "", "0 = practice, then 1..n in presentation order"),
-        "policy": ("string", "", "robot policy of the block: mdp_s | mdp_b | pred_action | random"),
-        "bias_order": (
-            "string",
-            "",
-            "mdp_b action ordering of this trajectory (e.g. urdl), else empty",
-        ),
-        "robot_color": ("string", "", "robot color shown to the participant"),
-        "maze": ("string", "", "maze name (M1..M7, practice maze)"),
-        "maze_position": ("integer", "", "0-based position of the maze within its block"),
-        "step": ("integer", "", "0-based step along the trajectory; 0 = the maze's first response"),
-        "cell": (
-            "string",
-            "",
-            "robot's cell when the prediction was asked (paper name, row 0 at bottom)",
-        ),
-        "robot_action": ("string", "", "the robot's next move: up | down | left | right"),
-        "predicted_action": ("string", "", "the participant's arrow key"),
-        "correct": ("boolean", "", "predicted_action == robot_action"),
-        "rt_ms": ("number", "ms", "response time: key_ts - onset_ts"),
-        "onset_ts": (
-            "number",
-            "ms",
-            "rAF timestamp of the frame painting the robot (performance clock)",
-        ),
-        "key_ts": ("number", "ms", "keydown event.timeStamp (performance clock)"),
-        "time_origin": ("number", "ms since epoch", "performance.timeOrigin of the page"),
-        "early_presses": (
-            "integer",
-            "count",
-            "arrow presses before the robot's position was painted",
-        ),
-        "received_at": ("datetime", "UTC ISO 8601", "server receipt time"),
-        "first_step": ("boolean", "", "step == 0 (excluded from the paper's analysis)"),
-        "client_id": ("string", "", "client UUID of the response (idempotency key)"),
-    },
-    "questionnaires": {
-        "participant_id": ("string", "", "external participant id"),
-        "session_id": ("string", "", "public session id"),
-        "block": ("integer", "", "block the questionnaire followed (1..n)"),
-        "policy": ("string", "", "policy of that block"),
-        "robot_color": ("string", "", "robot color of that block"),
-        "anticipation": ("integer", "Likert 1-7", "this robot was easy to anticipate"),
-        "logic": ("integer", "Likert 1-7", "its decisions seemed generally logical"),
-        "surprise": ("integer", "Likert 1-7", "some of its decisions surprised me"),
-        "received_at": ("datetime", "UTC ISO 8601", "server receipt time"),
-    },
-    "final": {
-        "participant_id": ("string", "", "external participant id"),
-        "session_id": ("string", "", "public session id"),
-        "age": ("integer", "years", "age; empty when declined"),
-        "age_declined": ("boolean", "", "the participant declined to give an age"),
-        "gender": ("string", "", "configured gender value"),
-        "gender_self_description": ("string", "", "free text, if given"),
-        "rank_anticipation": (
-            "string",
-            "",
-            "policies from easiest to most difficult to anticipate, '>'-separated",
-        ),
-        "rank_logic": (
-            "string",
-            "",
-            "policies from most logical to most unexpected, '>'-separated",
-        ),
-        "rank_anticipation_colors": ("string", "", "the same ranking as robot colors"),
-        "rank_logic_colors": ("string", "", "the same ranking as robot colors"),
-        "comments": ("string", "", "free text comments"),
-        "received_at": ("datetime", "UTC ISO 8601", "server receipt time"),
-    },
-    "sessions": {
-        "study": ("string", "", "study config id"),
-        "study_hash": ("string", "", "SHA-256 of the study config file"),
-        "participant_id": ("string", "", "external participant id"),
-        "prolific_pid": ("string", "", "PROLIFIC_PID"),
-        "prolific_study_id": ("string", "", "STUDY_ID"),
-        "prolific_session_id": ("string", "", "SESSION_ID"),
-        "session_id": ("string", "", "public session id"),
-        "status": ("string", "", "in_progress | completed | withdrawn (stored)"),
-        "order_index": ("integer", "", "index of the balanced policy order"),
-        "policy_order": ("string", "", "block policies in order, '>'-separated"),
-        "robot_colors": ("string", "", "block robot colors in order, '>'-separated"),
-        "seed": ("integer", "", "RNG seed of the assignment"),
-        "started_at": ("datetime", "UTC ISO 8601", "session creation"),
-        "last_seen_at": ("datetime", "UTC ISO 8601", "last participant request"),
-        "consented_at": ("datetime", "UTC ISO 8601", "consent"),
-        "completed_at": ("datetime", "UTC ISO 8601", "completion"),
-        "withdrawn_at": ("datetime", "UTC ISO 8601", "withdrawal"),
-        "completion_code": ("string", "", "completion code shown"),
-        "n_predictions": ("integer", "count", "stored predictions (practice included)"),
-        "blur_count": ("integer", "count", "blur + visibility_hidden page events"),
-        "user_agent": ("string", "", "browser user agent"),
-    },
-}
+__all__ = ["CODEBOOK", "TABLES", "csv_cell", "stream_bundle", "stream_table"]
 
-TABLES: dict[str, Callable[[Session], Iterator[dict[str, Any]]]] = {
-    "predictions": store.iter_predictions,
-    "questionnaires": store.iter_questionnaires,
-    "final": store.iter_finals,
-    "sessions": store.iter_sessions,
+TABLES: dict[str, Callable[..., Iterator[dict[str, Any]]]] = {
+    "predictions": tables.iter_predictions,
+    "trajectories": tables.iter_trajectories,
+    "questionnaires": tables.iter_questionnaires,
+    "final": tables.iter_finals,
+    "sessions": tables.iter_sessions,
+    "events": tables.iter_events,
+    "exclusions": tables.iter_exclusions,
 }
+FLAGGED = frozenset({"predictions", "sessions"})  # tables carrying excluded / excluded_by
 
 
 # ---- cell formatting ----------------------------------------------------------------------
@@ -164,12 +76,47 @@ def json_value(value: Any) -> Any:
     return value
 
 
+# ---- snapshot and exclusion flags ------------------------------------------------------------
+
+
+def snapshot(db: Session) -> None:
+    """Make every statement of this session read the same snapshot (SQLite's BEGIN already does)."""
+    if db.get_bind().dialect.name == "postgresql":
+        db.connection(execution_options={"isolation_level": "REPEATABLE READ"})
+
+
+def exclusion_flags(db: Session, include_pilot: bool) -> dict[str, list[str]]:
+    """session_id -> the exclusion rules that remove it, for every analysed session of every
+    study (each with its own config's [analysis] defaults); withdrawn sessions are absent."""
+    query = service.AnalysisQuery(include="pilot" if include_pilot else None)
+    flags: dict[str, list[str]] = {}
+    for st in store.study_rows(db):
+        options = service.options_from_config(service.config_analysis(st.config_text), query)
+        dataset = tables.load_dataset(db, st.id, st.config_text)
+        flags.update(pipeline.exclusion_flags(dataset, st.config_id, st.content_hash, options))
+    return flags
+
+
+def flagged(
+    rows: Iterable[dict[str, Any]], flags: dict[str, list[str]]
+) -> Iterator[dict[str, Any]]:
+    for row in rows:
+        rules = flags.get(row["session_id"])
+        row["excluded"] = None if rules is None else bool(rules)
+        row["excluded_by"] = ">".join(rules) if rules else None
+        yield row
+
+
+def table_rows(
+    db: Session, table: str, include_pilot: bool, study_pk: int | None = None
+) -> Iterator[dict[str, Any]]:
+    rows = TABLES[table](db, study_pk=study_pk, include_pilot=include_pilot)
+    if table in FLAGGED:
+        return flagged(rows, exclusion_flags(db, include_pilot))
+    return rows
+
+
 # ---- streams ----------------------------------------------------------------------------------
-
-
-def _rows(factory: SessionFactory, table: str) -> Iterator[dict[str, Any]]:
-    with factory() as db:
-        yield from TABLES[table](db)
 
 
 def csv_chunks(rows: Iterable[dict[str, Any]], columns: list[str]) -> Iterator[bytes]:
@@ -203,19 +150,24 @@ def json_chunks(rows: Iterable[dict[str, Any]], columns: list[str]) -> Iterator[
     yield "".join(parts).encode("utf-8")
 
 
-def stream_table(factory: SessionFactory, table: str, fmt: str) -> Iterator[bytes]:
+def stream_table(
+    factory: SessionFactory, table: str, fmt: str, include_pilot: bool = False
+) -> Iterator[bytes]:
+    """One table of every study as CSV or JSON (one row per database row)."""
     columns = list(CODEBOOK[table])
-    rows = _rows(factory, table)
-    return csv_chunks(rows, columns) if fmt == "csv" else json_chunks(rows, columns)
+    with factory() as db:
+        snapshot(db)
+        rows = table_rows(db, table, include_pilot)
+        yield from csv_chunks(rows, columns) if fmt == "csv" else json_chunks(rows, columns)
 
 
 def codebook_csv() -> bytes:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\r\n")
-    w.writerow(["file", "column", "type", "unit", "meaning"])
+    w.writerow(["table", "file", "column", "type", "unit", "meaning"])
     for table, cols in CODEBOOK.items():
         for col, (typ, unit, meaning) in cols.items():
-            w.writerow([f"{table}.csv", col, typ, unit, meaning])
+            w.writerow([table, psychds.data_file("*", table), col, typ, unit, meaning])
     return buf.getvalue().encode("utf-8")
 
 
@@ -244,62 +196,110 @@ class _Sink(io.RawIOBase):
         return data
 
 
+class _Bundle:
+    """The zip being streamed: add() writes a member and yields the compressed bytes so far."""
+
+    def __init__(self) -> None:
+        self.sink = _Sink()
+        self.zf = zipfile.ZipFile(self.sink, "w", compression=zipfile.ZIP_DEFLATED)
+        self.digests: dict[str, str] = {}
+        self.counts: dict[str, int] = {}
+
+    def add(self, name: str, chunks: Iterable[bytes]) -> Iterator[bytes]:
+        h = hashlib.sha256()
+        with self.zf.open(name, "w", force_zip64=True) as member:
+            for chunk in chunks:
+                h.update(chunk)
+                member.write(chunk)
+                out = self.sink.drain()
+                if out:
+                    yield out
+        self.digests[name] = h.hexdigest()
+        yield self.sink.drain()
+
+    def add_rows(self, name: str, rows: Iterable[dict[str, Any]], table: str) -> Iterator[bytes]:
+        columns = list(CODEBOOK[table])
+        counter = _Counter(iter(rows))
+        fmt = csv_chunks if name.endswith(".csv") else json_chunks
+        yield from self.add(name, fmt(counter, columns))
+        self.counts[name] = counter.n
+
+
 def stream_bundle(
-    factory: SessionFactory, config_text: str | None, config_id: str | None
+    factory: SessionFactory, runtime: StudyRuntime, include_pilot: bool = False
 ) -> Iterator[bytes]:
-    """bundle.zip: every table as CSV and JSON, codebook.csv, the study configs, manifest.json
-    (solver version, row counts, SHA-256 per file) and SHA256SUMS."""
-    sink = _Sink()
-    digests: dict[str, str] = {}
-    counts: dict[str, int] = {}
-    with zipfile.ZipFile(sink, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-
-        def add(name: str, chunks: Iterable[bytes]) -> Iterator[bytes]:
-            h = hashlib.sha256()
-            with zf.open(name, "w", force_zip64=True) as member:
-                for chunk in chunks:
-                    h.update(chunk)
-                    member.write(chunk)
-                    out = sink.drain()
-                    if out:
-                        yield out
-            digests[name] = h.hexdigest()
-            yield sink.drain()
-
-        for table in TABLES:
-            columns = list(CODEBOOK[table])
-            for fmt in ("csv", "json"):
-                counter = _Counter(_rows(factory, table))
-                chunks = (
-                    csv_chunks(counter, columns) if fmt == "csv" else json_chunks(counter, columns)
-                )
-                yield from add(f"{table}.{fmt}", chunks)
-                counts[table] = counter.n
-        yield from add("codebook.csv", [codebook_csv()])
-        with factory() as db:
-            studies = [
-                (s.config_id, s.content_hash, s.config_text, s.solver_version)
-                for s in store.study_rows(db)
-            ]
-        for cid, chash, text, _ in studies:
-            yield from add(f"study_configs/{cid}-{chash[:12]}.toml", [text.encode("utf-8")])
-        if config_text is not None and not studies:
-            yield from add(
-                f"study_configs/{config_id or 'current'}.toml", [config_text.encode("utf-8")]
+    """bundle.zip, a Psych-DS dataset: per study with sessions (the running one always) every
+    table under data/ (CSV) and json/, the codebook, the configs, the server's analysis of the
+    running study, README, manifest.json (solver version, row counts, SHA-256) and SHA256SUMS."""
+    bundle = _Bundle()
+    created = iso(utcnow())
+    with factory() as db:
+        snapshot(db)
+        flags = exclusion_flags(db, include_pilot)
+        counts = store.session_counts(db, include_pilot)
+        studies = [
+            st
+            for st in store.study_rows(db)
+            if counts.get(st.id)
+            or (st.config_id, st.content_hash) == (runtime.config_id, runtime.content_hash)
+        ]
+        listed: list[dict[str, Any]] = []
+        for st in studies:
+            slug = psychds.study_slug(st.config_id, st.content_hash, [s["slug"] for s in listed])
+            files = {t: psychds.data_file(slug, t) for t in psychds.DATA_TABLES}
+            for table in psychds.DATA_TABLES:
+                for name in (files[table], psychds.json_file(slug, table)):
+                    rows = TABLES[table](db, study_pk=st.id, include_pilot=include_pilot)
+                    if table in FLAGGED:
+                        rows = flagged(rows, flags)
+                    yield from bundle.add_rows(name, rows, table)
+            config = psychds.config_file(st.config_id, st.content_hash)
+            yield from bundle.add(config, [st.config_text.encode("utf-8")])
+            listed.append(
+                {
+                    "config_id": st.config_id,
+                    "content_hash": st.content_hash,
+                    "solver_version": st.solver_version,
+                    "slug": slug,
+                    "config": config,
+                    "files": files,
+                }
             )
-        manifest = {
-            "created_at": iso(utcnow()),
-            "solver_version": solver_version(),
-            "studies": [
-                {"config_id": c, "content_hash": h, "solver_version": v} for c, h, _, v in studies
-            ],
-            "row_counts": counts,
-            "sha256": dict(digests),
-        }
-        yield from add("manifest.json", [json.dumps(manifest, indent=2).encode("utf-8")])
-        sums = "".join(f"{d}  {n}\n" for n, d in digests.items())
-        yield from add("SHA256SUMS", [sums.encode("utf-8")])
-    yield sink.drain()
+        options = service.analysis_options(
+            runtime, service.AnalysisQuery(include="pilot" if include_pilot else None)
+        )
+        analysis = service.run_analysis(db, runtime, options)
+    yield from bundle.add(psychds.CODEBOOK_FILE, [codebook_csv()])
+    yield from bundle.add("results/analysis.json", [_json(analysis)])
+    yield from bundle.add("analysis/README.md", [psychds.ANALYSIS_README.encode("utf-8")])
+    title = runtime.config.study.title
+    description = psychds.dataset_description(
+        title=title, studies=listed, created_at=created, solver_version=solver_version()
+    )
+    yield from bundle.add("dataset_description.json", [_json(description)])
+    readme = psychds.readme(title, [*bundle.digests, "manifest.json", "SHA256SUMS"])
+    yield from bundle.add("README.md", [readme.encode("utf-8")])
+    ignore = "".join(f"{p}\n" for p in psychds.IGNORED)
+    yield from bundle.add(".psychds-ignore", [ignore.encode("utf-8")])
+    manifest = {
+        "created_at": created,
+        "solver_version": solver_version(),
+        "psych_ds": psychds.SCHEMA_VERSION,
+        "include_pilot": include_pilot,
+        "current_study": {"config_id": runtime.config_id, "content_hash": runtime.content_hash},
+        "studies": listed,
+        "row_counts": dict(bundle.counts),
+        "sha256": dict(bundle.digests),
+    }
+    yield from bundle.add("manifest.json", [_json(manifest)])
+    sums = "".join(f"{d}  {n}\n" for n, d in bundle.digests.items())
+    yield from bundle.add("SHA256SUMS", [sums.encode("utf-8")])
+    bundle.zf.close()
+    yield bundle.sink.drain()
+
+
+def _json(obj: Any) -> bytes:
+    return json.dumps(obj, indent=2, ensure_ascii=False, allow_nan=False).encode("utf-8")
 
 
 class _Counter:

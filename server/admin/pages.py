@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import hmac
 import secrets
-from typing import Annotated
+from typing import Annotated, Literal
 from urllib.parse import quote
 
 from fastapi import APIRouter, Form, HTTPException, Query, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
+from pydantic import ValidationError
 
 from server.admin import auth, service, store
 from server.admin.auth import AdminDep
@@ -89,10 +90,14 @@ def logout(request: Request, db: DbDep, principal: AdminDep) -> Response:
 
 @router.get("", response_class=HTMLResponse)
 def dashboard(
-    request: Request, db: ReadDbDep, services: ServicesDep, principal: AdminDep
+    request: Request,
+    db: ReadDbDep,
+    services: ServicesDep,
+    principal: AdminDep,
+    include: Annotated[service.Include | None, Query()] = None,
 ) -> Response:
     """Studies and participants, live (static/admin/dashboard.js polls /api/admin/status.json)."""
-    data = service.status_data(db, services.runtime, None)
+    data = service.status_data(db, services.runtime, None, include == "pilot")
     return services.templates.TemplateResponse(
         request,
         "admin/dashboard.html",
@@ -101,8 +106,35 @@ def dashboard(
             "csrf_token": principal.csrf_token or "",
             "audit": store.recent_audit(db, 20),
             "message": request.query_params.get("message"),
+            "error": request.query_params.get("error"),
         },
     )
+
+
+@router.post("/exclusions")
+def exclusion_action(
+    db: DbDep,
+    principal: AdminDep,
+    action: Annotated[str, Form(max_length=10)],
+    session_id: Annotated[str, Form(max_length=64)] = "",
+    reason: Annotated[str, Form(max_length=500)] = "",
+) -> Response:
+    """Exclude or include a session from the dashboard form (CSRF-checked); back to the
+    dashboard with a message, or the error shown beside the form."""
+    back = "/admin?{}={}#exclusions"
+    if action not in ("exclude", "include"):
+        return RedirectResponse(back.format("error", quote("unknown action")), status_code=303)
+    act: Literal["exclude", "include"] = "exclude" if action == "exclude" else "include"
+    try:
+        target = service.ExclusionTarget(session_id=session_id, reason=reason)
+        result = service.set_manual_exclusion(db, principal, act, target)
+    except ValidationError:
+        msg = "give the session id and a reason"
+        return RedirectResponse(back.format("error", quote(msg)), status_code=303)
+    except HTTPException as e:
+        return RedirectResponse(back.format("error", quote(str(e.detail))), status_code=303)
+    msg = f"{action}: session {result['session_id']} ({result['reason']})"
+    return RedirectResponse(back.format("message", quote(msg)), status_code=303)
 
 
 @router.post("/participants/{action}")
@@ -136,11 +168,11 @@ def analysis_page(
     runtime: RuntimeDep,
     services: ServicesDep,
     principal: AdminDep,
-    exclude_first: bool | None = None,
-    outlier_sd: Annotated[float | None, Query(ge=0, le=100)] = None,
+    query: Annotated[service.AnalysisQuery, Query()],
 ) -> Response:
-    """Table 1, heatmaps (error, RT, reflex, model error), questionnaire chart, ranking tables."""
-    options = service.analysis_options(runtime, exclude_first, outlier_sd)
+    """Exclusion rules (switchable), Table 1, heatmaps (error, RT, reflex, model error),
+    questionnaire chart, ranking tables."""
+    options = service.analysis_options(runtime, query)
     result = service.run_analysis(db, runtime, options)
     layouts = result["layouts"]
     heatmaps = []

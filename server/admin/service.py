@@ -1,4 +1,5 @@
-"""The experimenter's services: live status, withdraw/delete, the analysis of the current study.
+"""The experimenter's services: live status, withdraw/delete, manual exclusions, the analysis of
+the current study.
 
 The admin routes (api.py, pages.py) parse a request, call one of these, and answer; these call
 the admin store (server/admin/store.py) for every row and the pure analysis (server/analysis/).
@@ -6,20 +7,24 @@ the admin store (server/admin/store.py) for every row and the pure analysis (ser
 
 from __future__ import annotations
 
+import tomllib
 from collections import Counter
 from datetime import datetime, timedelta
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import HTTPException
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
 from sqlalchemy.orm import Session
 
 from server.admin import store
 from server.admin.auth import AdminPrincipal
-from server.analysis import AnalysisOptions, analyze, quality_flags
+from server.analysis import AnalysisOptions, pipeline, quality_flags
 from server.clock import iso, iso_or_none, utcnow
 from server.db.models import SessionStatus
+from server.study.config import AnalysisSection
 from server.study.runtime import StudyRuntime
+
+Include = Literal["pilot"]
 
 
 def is_abandoned(last_seen: datetime | None, now: datetime, minutes: int) -> bool:
@@ -27,48 +32,80 @@ def is_abandoned(last_seen: datetime | None, now: datetime, minutes: int) -> boo
     return last_seen is not None and now - last_seen > timedelta(minutes=minutes)
 
 
-def analysis_options(
-    runtime: StudyRuntime, exclude_first: bool | None, outlier_sd: float | None
+class AnalysisQuery(BaseModel):
+    """The analysis page's and analysis.json's query parameters; each given one overrides the
+    study config's [analysis] default (docs/analysis.md)."""
+
+    exclude_first: bool | None = None
+    outlier_sd: Annotated[float | None, Field(ge=0, le=100)] = None  # 0 = the RT rule off
+    reflex: bool | None = None
+    reflex_ms: Annotated[float | None, Field(gt=0, le=10_000)] = None
+    reflex_share: Annotated[float | None, Field(ge=0, le=1)] = None
+    hidden: bool | None = None
+    hidden_share: Annotated[float | None, Field(ge=0, le=1)] = None
+    manual: bool | None = None
+    include: Include | None = None  # "pilot": pilot sessions too
+
+
+def options_from_config(
+    defaults: AnalysisSection, query: AnalysisQuery | None = None
 ) -> AnalysisOptions:
-    """Query parameters over the config's [analysis] table (validated at startup)."""
-    defaults = runtime.config.analysis
-    ef = defaults.exclude_first_step if exclude_first is None else exclude_first
-    k = defaults.outlier_sd if outlier_sd is None else outlier_sd
-    return AnalysisOptions(exclude_first_step=ef, outlier_sd=None if k <= 0 else float(k))
+    """Query parameters over a config's [analysis] table (validated at startup)."""
+    q = query or AnalysisQuery()
+
+    def pick(value: Any, default: Any) -> Any:
+        return default if value is None else value
+
+    k = float(pick(q.outlier_sd, defaults.outlier_sd))
+    return AnalysisOptions(
+        exclude_first_step=pick(q.exclude_first, defaults.exclude_first_step),
+        outlier_sd=None if k <= 0 else k,
+        reflex_rule=pick(q.reflex, defaults.reflex_rule),
+        reflex_ms=float(pick(q.reflex_ms, defaults.reflex_ms)),
+        reflex_share=float(pick(q.reflex_share, defaults.reflex_share)),
+        hidden_rule=pick(q.hidden, defaults.hidden_rule),
+        hidden_share=float(pick(q.hidden_share, defaults.hidden_share)),
+        manual_rule=pick(q.manual, defaults.manual_rule),
+        questionnaire_rules=tuple(defaults.questionnaire_rules),
+        include_pilot=q.include == "pilot",
+    )
+
+
+def config_analysis(config_text: str) -> AnalysisSection:
+    """The [analysis] table of a stored study config (another study's defaults, for the
+    exports' exclusion flags); the defaults when the text does not parse."""
+    try:
+        return AnalysisSection.model_validate(tomllib.loads(config_text).get("analysis", {}))
+    except (tomllib.TOMLDecodeError, ValidationError, AttributeError):
+        return AnalysisSection()
+
+
+def analysis_options(runtime: StudyRuntime, query: AnalysisQuery | None = None) -> AnalysisOptions:
+    return options_from_config(runtime.config.analysis, query)
 
 
 def run_analysis(db: Session, runtime: StudyRuntime, options: AnalysisOptions) -> dict[str, Any]:
-    trajectories, questionnaires, rankings, pids = store.load_analysis_rows(
-        db, config_id=runtime.config_id, content_hash=runtime.content_hash
-    )
-    mazes = list(runtime.test_mazes)
-    result = analyze(
-        trajectories,
-        questionnaires,
-        rankings,
-        model=runtime,
-        mazes=mazes,
-        goals={m: runtime.grids[m].goals for m in mazes},
-        starts={m: runtime.grids[m].start for m in mazes},
-        options=options,
-        participant_ids=pids,
-    )
-    result["study"] = {"config_id": runtime.config_id, "content_hash": runtime.content_hash}
-    result["layouts"] = {m: list(runtime.grids[m].rows) for m in mazes}
-    return result
+    """The current study's analysis: its Dataset from the database through the one pipeline."""
+    dataset = store.load_dataset(db, runtime.config_id, runtime.content_hash, runtime.config_text)
+    return pipeline.run(dataset, runtime, options)
 
 
-def status_data(db: Session, runtime: StudyRuntime, abandon_minutes: int | None) -> dict[str, Any]:
-    """The dashboard: sessions with derived status and flags, counts per policy order, studies."""
+def status_data(
+    db: Session, runtime: StudyRuntime, abandon_minutes: int | None, include_pilot: bool = False
+) -> dict[str, Any]:
+    """The dashboard: sessions with derived status and flags, counts per policy order, studies.
+    Pilot sessions are listed (marked) but counted only with include_pilot."""
     now = utcnow()
     minutes = abandon_minutes or runtime.config.study.abandon_after_minutes
     sessions = store.dashboard_sessions(db)
     rts = store.session_rts(db)
+    manual = store.manual_exclusions_in_force(db)
+    counted = {s["session_pk"] for s in sessions if include_pilot or not s["pilot"]}
     pk_to_pub = {s["session_pk"]: s["session_id"] for s in sessions}
     flags = quality_flags(
-        {pk_to_pub[pk]: rows for pk, rows in rts.items() if pk in pk_to_pub},
-        {s["session_id"]: s["blur_count"] for s in sessions},
-        analysis_options(runtime, None, None),
+        {pk_to_pub[pk]: rows for pk, rows in rts.items() if pk in counted},
+        {s["session_id"]: s["blur_count"] for s in sessions if s["session_pk"] in counted},
+        analysis_options(runtime),
     )
     by_order: dict[str, Counter[str]] = {">".join(o): Counter() for o in runtime.policy_orders}
     out_sessions = []
@@ -77,8 +114,10 @@ def status_data(db: Session, runtime: StudyRuntime, abandon_minutes: int | None)
         if status == SessionStatus.IN_PROGRESS and is_abandoned(s["last_seen_at"], now, minutes):
             status = SessionStatus.ABANDONED
         order_name = ">".join(s["policy_order"]) if s["policy_order"] else "(none)"
-        by_order.setdefault(order_name, Counter())[status] += 1
+        if s["session_pk"] in counted:
+            by_order.setdefault(order_name, Counter())[status] += 1
         f = flags.get(s["session_id"], {})
+        m = manual.get(s["session_pk"])
         out_sessions.append(
             {
                 "session_id": s["session_id"],
@@ -86,6 +125,7 @@ def status_data(db: Session, runtime: StudyRuntime, abandon_minutes: int | None)
                 "prolific_pid": s["prolific_pid"],
                 "study": s["study"],
                 "status": status,
+                "pilot": s["pilot"],
                 "policy_order": order_name,
                 "current_block": s["current_block"],
                 "current_maze": s["current_maze"],
@@ -98,13 +138,23 @@ def status_data(db: Session, runtime: StudyRuntime, abandon_minutes: int | None)
                 "longest_reflex_run": f.get("longest_reflex_run", 0),
                 "blur_count": s["blur_count"],
                 "flags": f.get("flags", []),
+                "manual_exclusion": (
+                    {"reason": m.reason, "at": iso(m.at), "by": m.actor} if m else None
+                ),
             }
         )
     statuses = tuple(SessionStatus)
     return {
         "now": iso(now),
         "abandon_after_minutes": minutes,
-        "totals": {k: sum(1 for s in out_sessions if s["status"] == k) for k in statuses},
+        "include_pilot": include_pilot,
+        "totals": {
+            k: sum(
+                1 for s in out_sessions if s["status"] == k and (include_pilot or not s["pilot"])
+            )
+            for k in statuses
+        },
+        "pilot_sessions": sum(1 for s in out_sessions if s["pilot"]),
         "orders": [
             {"order": o, **{k: c.get(k, 0) for k in statuses}, "total": sum(c.values())}
             for o, c in by_order.items()
@@ -119,6 +169,40 @@ def status_data(db: Session, runtime: StudyRuntime, abandon_minutes: int | None)
             for st in store.study_rows(db)
         ],
         "sessions": out_sessions,
+    }
+
+
+class ExclusionTarget(BaseModel):
+    """A manual exclude/include: the session and the researcher's reason (kept, audited)."""
+
+    model_config = ConfigDict(extra="forbid")
+    session_id: Annotated[
+        str, StringConstraints(strip_whitespace=True, min_length=1, max_length=64)
+    ]
+    reason: Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=500)]
+
+
+def set_manual_exclusion(
+    db: Session,
+    principal: AdminPrincipal,
+    action: Literal["exclude", "include"],
+    target: ExclusionTarget,
+) -> dict[str, Any]:
+    """Exclude a session from the analysis (or revoke that), with a reason: one more row of its
+    manual_exclusions log and an audit record. 404 when no session has that id."""
+    sessions = store.find_sessions(db, session_id=target.session_id)
+    if not sessions:
+        raise HTTPException(404, f"no session with id {target.session_id!r}")
+    sess = sessions[0]
+    row = store.add_manual_exclusion(db, sess, action, target.reason, principal.actor)
+    store.add_audit(db, principal.actor, action, f"session:{sess.public_id}", target.reason)
+    db.commit()
+    return {
+        "session_id": sess.public_id,
+        "excluded": action == "exclude",
+        "reason": row.reason,
+        "at": iso(row.at),
+        "by": row.actor,
     }
 
 

@@ -1,5 +1,6 @@
 """Every SQL statement of the experimenter's side: credentials, admin sessions, audit, dashboard,
-withdraw/delete, export row streams and the rows the analysis reads.
+withdraw/delete, manual exclusions and the analysis Dataset (the exported tables' row streams are
+server/admin/tables.py).
 
 Routes call these functions only; they never build queries themselves.
 """
@@ -7,14 +8,15 @@ Routes call these functions only; they never build queries themselves.
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Iterator
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import false, func, select
 from sqlalchemy.orm import Session
 
-from server.analysis import QuestionnaireRow, RankingRow, StepRow, TrajectoryRow
+from server.admin import tables
+from server.analysis.dataset import Dataset, analysis_rows
+from server.analysis.paper import AnalysisOptions, QuestionnaireRow, RankingRow, TrajectoryRow
 from server.clock import as_utc
 from server.db.models import (
     AdminCredential,
@@ -22,6 +24,7 @@ from server.db.models import (
     Assignment,
     AuditRecord,
     FinalQuestionnaire,
+    ManualExclusion,
     PageEvent,
     Participant,
     ParticipantSession,
@@ -32,10 +35,6 @@ from server.db.models import (
     SubmissionConflict,
     Trial,
 )
-
-YIELD_PER = 1000
-BLUR_KINDS = ("blur", "visibility_hidden")
-
 
 # ---- credentials, sessions, audit -------------------------------------------------------------
 
@@ -74,17 +73,6 @@ def recent_audit(db: Session, limit: int = 50) -> list[AuditRecord]:
     return list(db.scalars(select(AuditRecord).order_by(AuditRecord.id.desc()).limit(limit)))
 
 
-def blur_counts(db: Session) -> dict[int, int]:
-    """Blur and hidden-page events per session id: the data-quality flag's count."""
-    return dict(
-        db.execute(
-            select(PageEvent.session_id, func.count())
-            .where(PageEvent.kind.in_(BLUR_KINDS))
-            .group_by(PageEvent.session_id)
-        ).all()
-    )
-
-
 # ---- dashboard --------------------------------------------------------------------------------
 
 
@@ -95,7 +83,7 @@ def dashboard_sessions(db: Session) -> list[dict[str, Any]]:
             select(Prediction.trajectory_id, func.count()).group_by(Prediction.trajectory_id)
         ).all()
     )
-    blurs = blur_counts(db)
+    blurs = tables.blur_counts(db)
     trajs: dict[int, list[Trial]] = defaultdict(list)
     for t in db.scalars(select(Trial).order_by(Trial.session_id, Trial.id)):
         trajs[t.session_id].append(t)
@@ -131,6 +119,7 @@ def dashboard_sessions(db: Session) -> list[dict[str, Any]]:
                 "current_maze": current.maze if current else None,
                 "current_step": answered.get(current.id, 0) if current else None,
                 "blur_count": int(blurs.get(sess.id, 0)),
+                "pilot": bool(sess.pilot),
             }
         )
     return out
@@ -151,7 +140,7 @@ def session_rts(db: Session) -> dict[int, list[tuple[int, int, int, float]]]:
         .where(Trial.phase == "test")
         .order_by(Prediction.session_id, Trial.block, Trial.maze_position, Prediction.step)
     )
-    for sid, block, pos, step, rt in db.execute(q).yield_per(YIELD_PER):
+    for sid, block, pos, step, rt in db.execute(q).yield_per(tables.YIELD_PER):
         out[sid].append((block, pos, step, rt))
     return out
 
@@ -199,7 +188,8 @@ def delete_participants_of(db: Session, sessions: list[ParticipantSession]) -> l
         sids = [s.id for s in part.sessions]
         # ORM cascades cover sessions/assignments/trajectories; the rest is bulk-deleted so that
         # a database without ON DELETE CASCADE enforcement (SQLite with foreign keys off) is clean.
-        for model in (Prediction, QuestionnaireResponse, FinalQuestionnaire, PageEvent):
+        models = (Prediction, QuestionnaireResponse, FinalQuestionnaire, PageEvent, ManualExclusion)
+        for model in models:
             db.query(model).filter(model.session_id.in_(sids)).delete(synchronize_session=False)
         db.query(SubmissionConflict).filter(SubmissionConflict.session_id.in_(sids)).delete(
             synchronize_session=False
@@ -209,241 +199,63 @@ def delete_participants_of(db: Session, sessions: list[ParticipantSession]) -> l
     return removed
 
 
-# ---- export streams -----------------------------------------------------------------------------
-
-
-def count_rows(db: Session, table: str) -> int:
-    model = {
-        "predictions": Prediction,
-        "questionnaires": QuestionnaireResponse,
-        "final": FinalQuestionnaire,
-        "sessions": ParticipantSession,
-        "events": PageEvent,
-    }[table]
-    return int(db.scalar(select(func.count()).select_from(model)) or 0)
-
-
-def iter_predictions(db: Session) -> Iterator[dict[str, Any]]:
-    q = (
-        select(
-            Prediction,
-            Trial,
-            ParticipantSession.public_id,
-            Participant.external_id,
-            Study.config_id,
-        )
-        .join(Trial, Prediction.trajectory_id == Trial.id)
-        .join(ParticipantSession, Prediction.session_id == ParticipantSession.id)
-        .join(Participant, ParticipantSession.participant_id == Participant.id)
-        .join(Study, Participant.study_id == Study.id)
-        .order_by(Prediction.session_id, Trial.block, Trial.maze_position, Prediction.step)
-        .execution_options(yield_per=YIELD_PER)
-    )
-    for p, t, session_id, participant_id, config_id in db.execute(q):
-        yield {
-            "study": config_id,
-            "participant_id": participant_id,
-            "session_id": session_id,
-            "phase": t.phase,
-            "block": t.block,
-            "policy": t.policy,
-            "bias_order": t.bias_order,
-            "robot_color": t.robot_color,
-            "maze": t.maze,
-            "maze_position": t.maze_position,
-            "step": p.step,
-            "cell": p.cell,
-            "robot_action": p.robot_action,
-            "predicted_action": p.predicted_action,
-            "correct": p.correct,
-            "rt_ms": p.rt_ms,
-            "onset_ts": p.onset_ts,
-            "key_ts": p.key_ts,
-            "time_origin": p.time_origin,
-            "early_presses": p.early_presses,
-            "received_at": as_utc(p.received_at),
-            "first_step": p.step == 0,
-            "client_id": p.client_id,
-        }
-
-
-def iter_questionnaires(db: Session) -> Iterator[dict[str, Any]]:
-    q = (
-        select(QuestionnaireResponse, ParticipantSession.public_id, Participant.external_id)
-        .join(ParticipantSession, QuestionnaireResponse.session_id == ParticipantSession.id)
-        .join(Participant, ParticipantSession.participant_id == Participant.id)
-        .order_by(QuestionnaireResponse.session_id, QuestionnaireResponse.block)
-        .execution_options(yield_per=YIELD_PER)
-    )
-    for r, session_id, participant_id in db.execute(q):
-        yield {
-            "participant_id": participant_id,
-            "session_id": session_id,
-            "block": r.block,
-            "policy": r.policy,
-            "robot_color": r.robot_color,
-            "anticipation": r.anticipation,
-            "logic": r.logic,
-            "surprise": r.surprise,
-            "received_at": as_utc(r.received_at),
-        }
-
-
-def color_policy_map(assignment: Assignment | None) -> dict[str, str]:
-    """Robot color -> the policy of its block, from the stored assignment."""
-    if assignment is None:
-        return {}
-    return dict(zip(assignment.robot_colors, assignment.policy_order, strict=False))
-
-
-def iter_finals(db: Session) -> Iterator[dict[str, Any]]:
-    q = (
-        select(
-            FinalQuestionnaire, ParticipantSession.public_id, Participant.external_id, Assignment
-        )
-        .join(ParticipantSession, FinalQuestionnaire.session_id == ParticipantSession.id)
-        .join(Participant, ParticipantSession.participant_id == Participant.id)
-        .outerjoin(Assignment, Assignment.session_id == ParticipantSession.id)
-        .order_by(FinalQuestionnaire.session_id)
-        .execution_options(yield_per=YIELD_PER)
-    )
-    for f, session_id, participant_id, assignment in db.execute(q):
-        colors = color_policy_map(assignment)
-        yield {
-            "participant_id": participant_id,
-            "session_id": session_id,
-            "age": f.age,
-            "age_declined": f.age_declined,
-            "gender": f.gender,
-            "gender_self_description": f.gender_self_description,
-            "rank_anticipation": ">".join(colors.get(c, f"?{c}") for c in f.rank_anticipation),
-            "rank_logic": ">".join(colors.get(c, f"?{c}") for c in f.rank_logic),
-            "rank_anticipation_colors": ">".join(f.rank_anticipation),
-            "rank_logic_colors": ">".join(f.rank_logic),
-            "comments": f.comments,
-            "received_at": as_utc(f.received_at),
-        }
-
-
-def iter_sessions(db: Session) -> Iterator[dict[str, Any]]:
-    counts = dict(
-        db.execute(
-            select(Prediction.session_id, func.count()).group_by(Prediction.session_id)
-        ).all()
-    )
-    blurs = blur_counts(db)
-    q = (
-        select(ParticipantSession, Participant, Study, Assignment)
-        .join(Participant, ParticipantSession.participant_id == Participant.id)
-        .join(Study, Participant.study_id == Study.id)
-        .outerjoin(Assignment, Assignment.session_id == ParticipantSession.id)
-        .order_by(ParticipantSession.id)
-        .execution_options(yield_per=YIELD_PER)
-    )
-    for s, p, study, a in db.execute(q):
-        yield {
-            "study": study.config_id,
-            "study_hash": study.content_hash,
-            "participant_id": p.external_id,
-            "prolific_pid": p.prolific_pid,
-            "prolific_study_id": p.prolific_study_id,
-            "prolific_session_id": s.prolific_session_id,
-            "session_id": s.public_id,
-            "status": s.status,
-            "order_index": a.order_index if a else None,
-            "policy_order": ">".join(a.policy_order) if a else None,
-            "robot_colors": ">".join(a.robot_colors) if a else None,
-            "seed": a.seed if a else None,
-            "started_at": as_utc(s.started_at),
-            "last_seen_at": as_utc(s.last_seen_at),
-            "consented_at": as_utc(s.consented_at),
-            "completed_at": as_utc(s.completed_at),
-            "withdrawn_at": as_utc(s.withdrawn_at),
-            "completion_code": s.completion_code,
-            "n_predictions": int(counts.get(s.id, 0)),
-            "blur_count": int(blurs.get(s.id, 0)),
-            "user_agent": s.user_agent,
-        }
-
-
 def study_rows(db: Session) -> list[Study]:
     return list(db.scalars(select(Study).order_by(Study.id)))
+
+
+def session_counts(db: Session, include_pilot: bool) -> dict[int, int]:
+    """Study pk -> its number of sessions (pilot sessions only with include_pilot)."""
+    q = select(Participant.study_id, func.count()).join(
+        ParticipantSession, ParticipantSession.participant_id == Participant.id
+    )
+    if not include_pilot:
+        q = q.where(ParticipantSession.pilot == false())
+    return dict(db.execute(q.group_by(Participant.study_id)).all())
+
+
+def study_pk(db: Session, config_id: str, content_hash: str) -> int | None:
+    return db.scalar(
+        select(Study.id).where(Study.config_id == config_id, Study.content_hash == content_hash)
+    )
+
+
+# ---- manual exclusions --------------------------------------------------------------------------
+
+
+def add_manual_exclusion(
+    db: Session, session: ParticipantSession, action: str, reason: str, actor: str
+) -> ManualExclusion:
+    """Append an exclude/include row to the session's log (never updated, never deleted)."""
+    row = ManualExclusion(session_id=session.id, action=action, reason=reason, actor=actor)
+    db.add(row)
+    db.flush()
+    return row
+
+
+def manual_exclusions_in_force(db: Session) -> dict[int, ManualExclusion]:
+    """Session pk -> its latest log row, for the sessions whose latest row is an exclude."""
+    latest: dict[int, ManualExclusion] = {}
+    for row in db.scalars(select(ManualExclusion).order_by(ManualExclusion.id)):
+        latest[row.session_id] = row
+    return {pk: row for pk, row in latest.items() if row.action == "exclude"}
 
 
 # ---- analysis rows ------------------------------------------------------------------------------
 
 
+def load_dataset(db: Session, config_id: str, content_hash: str, config_text: str) -> Dataset:
+    """The Dataset of one study (empty when the study has no row yet)."""
+    pk = study_pk(db, config_id, content_hash)
+    if pk is None:
+        return Dataset(config_text=config_text)
+    return tables.load_dataset(db, pk, config_text)
+
+
 def load_analysis_rows(
-    db: Session, *, config_id: str | None = None, content_hash: str | None = None
+    db: Session, *, config_id: str, content_hash: str
 ) -> tuple[list[TrajectoryRow], list[QuestionnaireRow], list[RankingRow], dict[str, str]]:
-    """Test-phase trajectories with predictions, questionnaires and rankings of non-withdrawn
-    sessions of one study (config id + content hash; None = every study)."""
-    sq = (
-        select(ParticipantSession.id, ParticipantSession.public_id, Participant.external_id)
-        .join(Participant, ParticipantSession.participant_id == Participant.id)
-        .join(Study, Participant.study_id == Study.id)
-        .where(ParticipantSession.status != SessionStatus.WITHDRAWN)
-    )
-    if config_id is not None:
-        sq = sq.where(Study.config_id == config_id)
-    if content_hash is not None:
-        sq = sq.where(Study.content_hash == content_hash)
-    sessions = {pk: (pub, ext) for pk, pub, ext in db.execute(sq)}
-    if not sessions:
-        return [], [], [], {}
-    ids = list(sessions)
-    trajs: dict[int, TrajectoryRow] = {}
-    tq = select(Trial).where(Trial.phase == "test", Trial.session_id.in_(ids))
-    for t in db.scalars(tq):
-        pub, ext = sessions[t.session_id]
-        trajs[t.id] = TrajectoryRow(
-            session_id=pub,
-            participant_id=ext,
-            policy=t.policy,
-            maze=t.maze,
-            moves=len(t.actions),
-            bias_order=t.bias_order,
-        )
-    pq = (
-        select(
-            Prediction.trajectory_id,
-            Prediction.step,
-            Prediction.cell,
-            Prediction.correct,
-            Prediction.rt_ms,
-        )
-        .where(Prediction.session_id.in_(ids))
-        .order_by(Prediction.trajectory_id, Prediction.step)
-    )
-    for tid, step, cell, correct, rt in db.execute(pq).yield_per(YIELD_PER):
-        if tid in trajs:
-            trajs[tid].steps.append(StepRow(step=step, cell=cell, correct=bool(correct), rt_ms=rt))
-    questionnaires = [
-        QuestionnaireRow(
-            session_id=sessions[r.session_id][0],
-            policy=r.policy,
-            anticipation=r.anticipation,
-            logic=r.logic,
-            surprise=r.surprise,
-        )
-        for r in db.scalars(
-            select(QuestionnaireResponse).where(QuestionnaireResponse.session_id.in_(ids))
-        )
-    ]
-    rankings = []
-    fq = (
-        select(FinalQuestionnaire, Assignment)
-        .outerjoin(Assignment, Assignment.session_id == FinalQuestionnaire.session_id)
-        .where(FinalQuestionnaire.session_id.in_(ids))
-    )
-    for f, a in db.execute(fq):
-        colors = color_policy_map(a)
-        rankings.append(
-            RankingRow(
-                session_id=sessions[f.session_id][0],
-                rank_anticipation=[colors.get(c, c) for c in f.rank_anticipation],
-                rank_logic=[colors.get(c, c) for c in f.rank_logic],
-            )
-        )
-    participant_ids = {pub: ext for pub, ext in sessions.values()}
-    return list(trajs.values()), questionnaires, rankings, participant_ids
+    """Test-phase trajectories with predictions, questionnaires and rankings of the non-withdrawn,
+    non-pilot sessions of one study (config id + content hash)."""
+    dataset = load_dataset(db, config_id, content_hash, "")
+    rows, _ = analysis_rows(dataset, config_id, content_hash, AnalysisOptions())
+    return rows.trajectories, rows.questionnaires, rows.rankings, rows.participant_ids

@@ -1,12 +1,23 @@
-"""The analysis of collected data: pure functions over plain rows, shared by the admin pages and
-the API (server/admin/service.py). No database and no web here."""
+"""The analysis of collected data: pure functions over plain rows, shared by the admin pages, the
+API (server/admin/service.py) and the offline command (`python -m server.analysis`). No database
+and no web here; server/analysis/pipeline.py is the one path from a Dataset to the analysis."""
 
+from server.analysis.dataset import AnalysisRows, Dataset, analysis_rows, included_rows
+from server.analysis.exclusions import (
+    RULES,
+    EventRow,
+    Exclusions,
+    ManualState,
+    evaluate,
+    mark_hidden_steps,
+    participant_mean_rts,
+    rt_outliers,
+)
 from server.analysis.paper import (
     ITEMS,
     RANK_LABELS,
     REFLEX_CAP,
     REFLEX_MS,
-    REFLEX_RUN,
     RT_CAP_MS,
     TABLE_POLICIES,
     AnalysisOptions,
@@ -15,24 +26,28 @@ from server.analysis.paper import (
     RankingRow,
     StepRow,
     TrajectoryRow,
-    analyze,
     heatmap_cells,
-    longest_reflex_run,
     mean,
     model_steps,
-    participant_mean_rts,
-    quality_flags,
     questionnaire_summary,
     ranking_tables,
-    rt_outliers,
     sd,
     se,
     table1,
 )
+from server.analysis.pipeline import EXTRA_SECTIONS, ExtrasContext, analyze, extras, run
+from server.analysis.quality import REFLEX_RUN, longest_reflex_run, quality_flags
 
 __all__ = [
     "AnalysisOptions",
+    "AnalysisRows",
+    "Dataset",
+    "EXTRA_SECTIONS",
+    "EventRow",
+    "Exclusions",
+    "ExtrasContext",
     "ITEMS",
+    "ManualState",
     "ModelProvider",
     "QuestionnaireRow",
     "RANK_LABELS",
@@ -40,13 +55,19 @@ __all__ = [
     "REFLEX_MS",
     "REFLEX_RUN",
     "RT_CAP_MS",
+    "RULES",
     "RankingRow",
     "StepRow",
     "TABLE_POLICIES",
     "TrajectoryRow",
+    "analysis_rows",
     "analyze",
+    "evaluate",
+    "extras",
     "heatmap_cells",
+    "included_rows",
     "longest_reflex_run",
+    "mark_hidden_steps",
     "mean",
     "model_steps",
     "participant_mean_rts",
@@ -54,6 +75,7 @@ __all__ = [
     "questionnaire_summary",
     "ranking_tables",
     "rt_outliers",
+    "run",
     "sd",
     "se",
     "table1",

@@ -44,7 +44,7 @@ def inner_value(
     if kind == "model":
         return None if model_error is None else max(0.0, min(1.0, model_error))
     if not cell or not cell.get("visits"):
-        return None
+        return None  # no counted response here (unvisited, or only the excluded first one)
     if kind == "error":
         return float(cell["error_rate"])
     if kind == "rt":
@@ -104,7 +104,8 @@ def render_heatmap(
                 f'<rect x="{px}" y="{py}" width="{CELL}" height="{CELL}" fill="{BLUE}"'
                 f' fill-opacity="{bg:.3f}" stroke="#ccc" stroke-width="0.5"/>'
             )
-            if value is not None:
+            # A zero rate draws no inner square, as in the paper (only the visit background).
+            if value is not None and value > 0:
                 fill, op = ("#000", 1.0) if value > 1.0 else (color, value)
                 out.append(
                     f'<rect x="{px + pad:.1f}" y="{py + pad:.1f}" width="{CELL * INNER:.1f}"'
@@ -134,8 +135,11 @@ def render_heatmap(
 def _tip(name: str, cell: Mapping[str, Any] | None) -> str:
     if not cell:
         return f"{name}: not visited"
+    responses = cell.get("visits_all", cell["visits"])
+    head = f"{name}: {responses} responses ({cell['visit_rate']:.2f}/participant)"
+    if not cell["visits"]:
+        return f"{head}, none counted (first responses are excluded)"
     return (
-        f"{name}: visits {cell['visits']} ({cell['visit_rate']:.2f}/participant), "
-        f"errors {cell['errors']} ({cell['error_rate']:.0%}), mean RT {cell['mean_rt_ms']:.0f} ms, "
-        f"RT<150ms {cell['reflex_rate']:.0%}"
+        f"{head}, {cell['visits']} counted: errors {cell['errors']} ({cell['error_rate']:.0%}), "
+        f"mean RT {cell['mean_rt_ms']:.0f} ms, RT<150ms {cell['reflex_rate']:.0%}"
     )

@@ -1,17 +1,18 @@
 """The paper's analysis of collected data: Table 1, heatmap cells, questionnaire, rankings.
 
-Pure functions over plain rows (loaded by `server.admin.store.load_analysis_rows`) and a model
+Pure functions over plain rows (built by server/analysis/dataset.py from a Dataset) and a model
 provider (the study runtime), so a constructed dataset can be checked by hand; no database, no
 web. Definitions and the decisions they embody are in docs/analysis.md; the section names there
-match the function names.
+match the function names. server/analysis/pipeline.py puts them together.
 """
 
 from __future__ import annotations
 
 import math
 from collections import Counter, defaultdict
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from datetime import datetime
 from typing import Any, Protocol
 
 # The paper's labels in its ranking tables (tab|prefBis): A = pi_mdps, B = pi_mdpb, C = pi_pred.
@@ -25,10 +26,32 @@ REFLEX_CAP = 0.5  # reflex-rate heatmap cap (50 %)
 
 @dataclass(frozen=True)
 class AnalysisOptions:
-    """The paper's two exclusion rules, both configurable."""
+    """The first-response rule and the exclusion rules (docs/analysis.md), all configurable."""
 
     exclude_first_step: bool = True  # "the first response of each maze was removed"
     outlier_sd: float | None = 3.0  # participant mean RT > overall mean + k SD; None = off
+    reflex_rule: bool = True  # more than reflex_share of the test responses < reflex_ms
+    reflex_ms: float = 150.0
+    reflex_share: float = 0.5
+    hidden_rule: bool = True  # more than hidden_share answered while hidden or blurred
+    hidden_share: float = 0.1
+    manual_rule: bool = True  # the researcher's audited exclusions
+    questionnaire_rules: tuple[str, ...] = ("manual", "reflex", "hidden")
+    include_pilot: bool = False  # pilot sessions (sessions.pilot) are left out unless asked
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "exclude_first_step": self.exclude_first_step,
+            "outlier_sd": self.outlier_sd,
+            "reflex_rule": self.reflex_rule,
+            "reflex_ms": self.reflex_ms,
+            "reflex_share": self.reflex_share,
+            "hidden_rule": self.hidden_rule,
+            "hidden_share": self.hidden_share,
+            "manual_rule": self.manual_rule,
+            "questionnaire_rules": list(self.questionnaire_rules),
+            "include_pilot": self.include_pilot,
+        }
 
 
 @dataclass
@@ -37,6 +60,10 @@ class StepRow:
     cell: str
     correct: bool
     rt_ms: float
+    received_at: datetime | None = None  # orders the response among the page events
+    hidden: bool = False  # answered while the page was hidden or blurred (exclusions.py)
+    predicted_action: str = ""
+    robot_action: str = ""
 
 
 @dataclass
@@ -50,6 +77,8 @@ class TrajectoryRow:
     moves: int  # len(actions): the number of predictions a complete trajectory has
     steps: list[StepRow] = field(default_factory=list)
     bias_order: str | None = None
+    block: int = 0
+    maze_position: int = 0
 
     @property
     def complete(self) -> bool:
@@ -105,36 +134,6 @@ def sd(xs: Sequence[float]) -> float | None:
 def se(xs: Sequence[float]) -> float | None:
     s = sd(xs)
     return None if s is None else s / math.sqrt(len(xs))
-
-
-# ---- exclusions -----------------------------------------------------------------------------
-
-
-def participant_mean_rts(
-    trajectories: Iterable[TrajectoryRow], options: AnalysisOptions
-) -> dict[str, float]:
-    """Mean RT of each session over all its counted steps of complete test trajectories."""
-    sums: dict[str, list[float]] = defaultdict(list)
-    for t in trajectories:
-        if t.complete:
-            sums[t.session_id].extend(s.rt_ms for s in t.counted(options))
-    return {k: sum(v) / len(v) for k, v in sums.items() if v}
-
-
-def rt_outliers(
-    means: Mapping[str, float], k: float | None
-) -> tuple[float | None, float | None, float | None, set[str]]:
-    """(overall mean, SD, threshold, excluded ids): mean RT > mean + k SD of participant means.
-
-    The overall mean and SD are over the participants' mean RTs, the outlier included (the paper
-    removed one participant "as his response times were more than 3 SD above the overall mean").
-    """
-    values = list(means.values())
-    m, s = mean(values), sd(values)
-    if k is None or m is None or s is None:
-        return m, s, None, set()
-    threshold = m + k * s
-    return m, s, threshold, {sid for sid, v in means.items() if v > threshold}
 
 
 # ---- Table 1 --------------------------------------------------------------------------------
@@ -254,31 +253,37 @@ def heatmap_cells(
 ) -> dict[str, Any]:
     """Per-cell values of one maze x policy over the given (included) trajectories.
 
-    visit_rate = #visits / #participants; error_rate = #errors / #visits;
-    mean_rt_ms = total RT / #visits; reflex_rate = #(RT < 150 ms) / #visits. Caps are applied
-    when drawing, never here.
+    visit_rate = #responses given in the cell / #participants, every response counted (the
+    background: the paper's start cells are full blue although their first response is not
+    analysed); visits = the counted responses (first one excluded when the option says so);
+    error_rate = #errors / visits; mean_rt_ms = total RT / visits; reflex_rate = #(RT < 150 ms) /
+    visits (None where visits = 0). Caps are applied when drawing, never here.
     """
     participants = len({t.session_id for t in trajectories})
     acc: dict[str, dict[str, float]] = defaultdict(
-        lambda: {"visits": 0, "errors": 0, "rt_sum": 0.0, "reflex": 0}
+        lambda: {"visits_all": 0, "visits": 0, "errors": 0, "rt_sum": 0.0, "reflex": 0}
     )
     for t in trajectories:
-        for s in t.counted(options):
+        for s in sorted(t.steps, key=lambda s: s.step):
             c = acc[s.cell]
+            c["visits_all"] += 1
+            if options.exclude_first_step and s.step == 0:
+                continue
             c["visits"] += 1
             c["errors"] += 0 if s.correct else 1
             c["rt_sum"] += s.rt_ms
             c["reflex"] += 1 if s.rt_ms < REFLEX_MS else 0
     cells: dict[str, dict[str, Any]] = {}
-    for name, c in acc.items():
+    for name, c in sorted(acc.items()):
         v = c["visits"]
         cells[name] = {
             "visits": int(v),
+            "visits_all": int(c["visits_all"]),
             "errors": int(c["errors"]),
-            "visit_rate": v / participants if participants else None,
-            "error_rate": c["errors"] / v,
-            "mean_rt_ms": c["rt_sum"] / v,
-            "reflex_rate": c["reflex"] / v,
+            "visit_rate": c["visits_all"] / participants if participants else None,
+            "error_rate": c["errors"] / v if v else None,
+            "mean_rt_ms": c["rt_sum"] / v if v else None,
+            "reflex_rate": c["reflex"] / v if v else None,
         }
     return {"participants": participants, "cells": cells}
 
@@ -314,132 +319,14 @@ def ranking_tables(rows: Sequence[RankingRow], which: str) -> dict[str, Any]:
         for pos, lab in zip(("1st", "2nd", "3rd"), labels, strict=False):
             if lab in scores[pos]:
                 scores[pos][lab] += 1
-    ordered = sorted(orders.items(), key=lambda kv: (-kv[1], kv[0]))
+    # Equal votes: the ordering whose first label is ranked first more often comes first, then
+    # by name (the paper's Logic table lists CAB before BCA, both with 3 votes: C is first 11
+    # times, B 7).
+    ordered = sorted(
+        orders.items(), key=lambda kv: (-kv[1], -scores["1st"].get(kv[0][:1], 0), kv[0])
+    )
     return {
         "orderings": [{"order": o, "votes": n} for o, n in ordered],
         "scores": scores,
         "n": len(rows),
     }
-
-
-# ---- everything -----------------------------------------------------------------------------
-
-
-def analyze(
-    trajectories: Sequence[TrajectoryRow],
-    questionnaires: Sequence[QuestionnaireRow],
-    rankings: Sequence[RankingRow],
-    *,
-    model: ModelProvider | None,
-    mazes: Sequence[str],
-    goals: Mapping[str, Sequence[str]],
-    starts: Mapping[str, str],
-    options: AnalysisOptions,
-    participant_ids: Mapping[str, str] | None = None,
-) -> dict[str, Any]:
-    """Apply both exclusion rules, then Table 1, heatmap cells, questionnaire and rankings."""
-    participant_ids = dict(participant_ids or {})
-    for t in trajectories:
-        participant_ids.setdefault(t.session_id, t.participant_id)
-    test = [t for t in trajectories if t.maze in mazes]
-    incomplete = [t for t in test if not t.complete]
-    complete = [t for t in test if t.complete]
-    means = participant_mean_rts(complete, options)
-    overall, overall_sd, threshold, outliers = rt_outliers(means, options.outlier_sd)
-    excluded = [
-        {
-            "session_id": sid,
-            "participant_id": participant_ids.get(sid, ""),
-            "mean_rt_ms": means[sid],
-            "threshold_ms": threshold,
-            "reason": (
-                f"mean RT {means[sid]:.0f} ms > overall mean {overall:.0f} ms"
-                f" + {options.outlier_sd:g} SD ({overall_sd:.0f} ms) = {threshold:.0f} ms"
-            ),
-        }
-        for sid in sorted(outliers, key=lambda s: -means[s])
-        if overall is not None and overall_sd is not None and threshold is not None
-    ]
-    included = [t for t in complete if t.session_id not in outliers]
-    heatmaps = []
-    for policy in TABLE_POLICIES:
-        for maze in mazes:
-            sel = [t for t in included if t.policy == policy and t.maze == maze]
-            hm = heatmap_cells(sel, options)
-            hm.update({"maze": maze, "policy": policy})
-            if model is not None:
-                try:
-                    hm["model_cell_error"] = dict(model.model_cell_error(maze, policy))
-                    hm["model_visits"] = dict(model.model_visits(maze, policy))
-                except (KeyError, ValueError):
-                    pass
-            heatmaps.append(hm)
-    return {
-        "options": {
-            "exclude_first_step": options.exclude_first_step,
-            "outlier_sd": options.outlier_sd,
-        },
-        "participants": {
-            "with_data": len(means),
-            "included": len({t.session_id for t in included}),
-            "excluded": excluded,
-            "overall_mean_rt_ms": overall,
-            "overall_sd_rt_ms": overall_sd,
-            "threshold_ms": threshold,
-            "incomplete_trajectories": len(incomplete),
-        },
-        "table1": table1(included, model, mazes, goals, starts, options),
-        "heatmaps": heatmaps,
-        "questionnaire": questionnaire_summary(questionnaires),
-        "rankings": {
-            "anticipation": ranking_tables(rankings, "rank_anticipation"),
-            "logic": ranking_tables(rankings, "rank_logic"),
-        },
-    }
-
-
-# ---- data-quality flags (dashboard) ---------------------------------------------------------
-
-REFLEX_RUN = 5  # a run of this many consecutive < 150 ms responses is flagged
-
-
-def longest_reflex_run(rts: Sequence[float], threshold_ms: float = REFLEX_MS) -> int:
-    best = run = 0
-    for rt in rts:
-        run = run + 1 if rt < threshold_ms else 0
-        best = max(best, run)
-    return best
-
-
-def quality_flags(
-    rts_by_session: Mapping[str, Sequence[tuple[int, int, int, float]]],
-    blur_counts: Mapping[str, int],
-    options: AnalysisOptions,
-) -> dict[str, dict[str, Any]]:
-    """Per session: mean RT (counted test steps), outlier flag (paper's rule), longest run of
-    < 150 ms responses, blur count. rts are (block, maze_position, step, rt_ms) in order."""
-    means: dict[str, float] = {}
-    for sid, rows in rts_by_session.items():
-        counted = [rt for _, _, step, rt in rows if not (options.exclude_first_step and step == 0)]
-        if counted:
-            means[sid] = sum(counted) / len(counted)
-    _, _, threshold, outliers = rt_outliers(means, options.outlier_sd)
-    out = {}
-    for sid in set(rts_by_session) | set(blur_counts):
-        run = longest_reflex_run([rt for *_, rt in rts_by_session.get(sid, [])])
-        blur = int(blur_counts.get(sid, 0))
-        flags = []
-        if sid in outliers:
-            flags.append("rt_outlier")
-        if run >= REFLEX_RUN:
-            flags.append("reflex_run")
-        if blur > 0:
-            flags.append("blur")
-        out[sid] = {
-            "mean_rt_ms": means.get(sid),
-            "rt_threshold_ms": threshold,
-            "longest_reflex_run": run,
-            "blur_count": blur,
-            "flags": flags,
-        }
-    return out

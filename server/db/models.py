@@ -242,6 +242,21 @@ class PageEvent(Base):
     received_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 
+class ManualExclusion(Base):
+    """A researcher's exclude or include of one session, with its reason: an append-only log whose
+    latest row per session is in force (the analysis's "manual" rule; docs/analysis.md)."""
+
+    __tablename__ = "manual_exclusions"
+    __table_args__ = (Index("ix_manual_exclusions_session", "session_id"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"))
+    action: Mapped[str] = mapped_column(String(10))  # exclude | include
+    reason: Mapped[str] = mapped_column(String(500))
+    actor: Mapped[str] = mapped_column(String(100))  # "admin-session:<id>" or "admin-token"
+    at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
 class SubmissionConflict(Base):
     """A payload refused with 409 because another one is stored under the same key: kept, not
     lost."""

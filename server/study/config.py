@@ -218,12 +218,33 @@ class StudySection(_Strict):
         return list(permutations(self.policies))
 
 
+EXCLUSION_RULES = ("manual", "reflex", "hidden", "rt_outlier")
+
+
 class AnalysisSection(_Strict):
-    """[analysis]: the defaults of the analysis page and analysis.json (query parameters win)."""
+    """[analysis]: the defaults of the analysis page and analysis.json (query parameters win).
+    The exclusion rules are defined in docs/analysis.md ("Exclusion rules")."""
 
     exclude_first_step: bool = True  # the paper: "the first response of each maze was removed"
     # participant mean RT > overall mean + outlier_sd SD is excluded; 0 turns the rule off
     outlier_sd: Annotated[float, Field(ge=0, le=100)] = 3.0
+    # reflex: excluded when more than reflex_share of the test responses are faster than reflex_ms
+    reflex_rule: bool = True
+    reflex_ms: Annotated[float, Field(gt=0, le=10_000)] = 150.0
+    reflex_share: Annotated[float, Field(ge=0, le=1)] = 0.5
+    # hidden: excluded when more than hidden_share of the test responses were answered while the
+    # page was hidden or had lost the focus
+    hidden_rule: bool = True
+    hidden_share: Annotated[float, Field(ge=0, le=1)] = 0.1
+    # manual: the researcher's audited exclude/include per session (POST .../participants/exclude)
+    manual_rule: bool = True
+    # Rules whose exclusions also drop the participant's questionnaires and rankings; the paper's
+    # RT rule is about response times only, so by default it does not.
+    questionnaire_rules: list[Literal["manual", "reflex", "hidden", "rt_outlier"]] = [
+        "manual",
+        "reflex",
+        "hidden",
+    ]
 
 
 class StudyConfig(BaseModel):

@@ -272,10 +272,21 @@ def test_heatmap_cells(dataset: Any) -> None:
     hm = next(h for h in r["heatmaps"] if h["maze"] == "A" and h["policy"] == "mdp_s")
     assert hm["participants"] == 4
     cells = hm["cells"]
-    assert "B1" not in cells  # first responses excluded
+    # B1 = step 0 only: the first responses colour the background (4 of 4 participants, as the
+    # paper's full-blue start cells) but are not counted in any rate.
+    assert cells["B1"] == {
+        "visits": 0,
+        "visits_all": 4,
+        "errors": 0,
+        "visit_rate": 1.0,
+        "error_rate": None,
+        "mean_rt_ms": None,
+        "reflex_rate": None,
+    }
     # C1 = step 1: wrong only for p4; RT 100 (p1), 400, 600, 200 -> 325; one reflex (<150) of 4
     assert cells["C1"] == {
         "visits": 4,
+        "visits_all": 4,
         "errors": 1,
         "visit_rate": 1.0,
         "error_rate": 0.25,
@@ -296,7 +307,17 @@ def test_heatmap_cells(dataset: Any) -> None:
         ).groups()
 
     assert value("C1") == ("1", "0.25")
-    assert value("B1") == ("0", "")  # no visit: no inner square
+    assert value("B1") == ("1", "")  # full background, no counted response: no inner square
+
+    def rects(cell: str, text: str) -> int:
+        group = re.search(rf'<g class="cell" data-cell="{cell}".*?</g>', text).group(0)
+        return group.count("<rect")
+
+    assert rects("C1", svg) == 3  # background + the inner square (white under, colour over)
+    assert rects("B1", svg) == 1
+    # A zero error rate draws no inner square, as in the paper.
+    perfect = {**hm, "cells": {**cells, "C1": {**cells["C1"], "errors": 0, "error_rate": 0.0}}}
+    assert rects("C1", str(render_heatmap(LAYOUT, perfect, "error"))) == 1
     rt_svg = str(render_heatmap(LAYOUT, hm, "rt"))
     assert value("E1", rt_svg) == ("1", "0.575")
     reflex_svg = str(render_heatmap(LAYOUT, hm, "reflex"))

@@ -120,19 +120,29 @@ def test_bundle(client, populated: FastAPI) -> None:  # noqa: ANN001
     assert r.status_code == 200
     zf = zipfile.ZipFile(io.BytesIO(r.content))
     names = set(zf.namelist())
-    for t in ("predictions", "questionnaires", "final", "sessions"):
-        assert {f"{t}.csv", f"{t}.json"} <= names
-    assert {"codebook.csv", "manifest.json", "SHA256SUMS"} <= names
-    assert any(n.startswith("study_configs/short-v1") for n in names)
+    # The Psych-DS layout (server/analysis/psychds.py): one file per table of the study.
+    for t in ("predictions", "questionnaires", "final", "sessions", "events", "trajectories"):
+        assert f"data/study-shortv1_description-{t}_data.csv" in names, t
+        assert f"json/study-shortv1_description-{t}.json" in names, t
+    assert {
+        "dataset_description.json",
+        "documentation/codebook.csv",
+        "manifest.json",
+        "SHA256SUMS",
+        "results/analysis.json",
+    } <= names
+    assert any(n.startswith("materials/study_configs/short-v1") for n in names)
     manifest = json.loads(zf.read("manifest.json"))
     assert manifest["solver_version"]
-    assert manifest["row_counts"]["predictions"] == db_count(populated, Prediction)
+    preds = "data/study-shortv1_description-predictions_data.csv"
+    assert manifest["row_counts"][preds] == db_count(populated, Prediction)
+    assert manifest["studies"][0]["files"]["predictions"] == preds
     for line in zf.read("SHA256SUMS").decode().splitlines():
         digest, name = line.split("  ", 1)
         assert hashlib.sha256(zf.read(name)).hexdigest() == digest, name
-    codebook = list(csv.DictReader(io.StringIO(zf.read("codebook.csv").decode())))
-    assert {"file", "column", "type", "unit", "meaning"} == set(codebook[0])
-    assert any(c["column"] == "rt_ms" and c["unit"] == "ms" for c in codebook)
+    codebook = list(csv.DictReader(io.StringIO(zf.read("documentation/codebook.csv").decode())))
+    assert {"table", "file", "column", "type", "unit", "meaning"} == set(codebook[0])
+    assert any(c["column"] == "rt_ms" and c["unit"].startswith("ms") for c in codebook)
 
 
 def test_withdraw_and_delete_by_prolific_id(client, populated: FastAPI) -> None:  # noqa: ANN001
