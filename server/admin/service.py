@@ -7,77 +7,33 @@ the admin store (server/admin/store.py) for every row and the pure analysis (ser
 
 from __future__ import annotations
 
-import tomllib
 from collections import Counter
 from datetime import datetime, timedelta
 from typing import Annotated, Any, Literal
 
 from fastapi import HTTPException
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 from sqlalchemy.orm import Session
 
 from server.admin import store
 from server.admin.auth import AdminPrincipal
 from server.analysis import AnalysisOptions, pipeline, quality_flags
+from server.analysis.options import (
+    AnalysisQuery,
+    Include,
+    config_analysis,
+    options_from_config,
+)
 from server.clock import iso, iso_or_none, utcnow
 from server.db.models import SessionStatus
-from server.study.config import AnalysisSection
 from server.study.runtime import StudyRuntime
 
-Include = Literal["pilot"]
+__all__ = ["AnalysisQuery", "Include", "config_analysis", "options_from_config"]
 
 
 def is_abandoned(last_seen: datetime | None, now: datetime, minutes: int) -> bool:
     """In progress but not seen for `minutes`: shown as abandoned, never stored as such."""
     return last_seen is not None and now - last_seen > timedelta(minutes=minutes)
-
-
-class AnalysisQuery(BaseModel):
-    """The analysis page's and analysis.json's query parameters; each given one overrides the
-    study config's [analysis] default (docs/analysis.md)."""
-
-    exclude_first: bool | None = None
-    outlier_sd: Annotated[float | None, Field(ge=0, le=100)] = None  # 0 = the RT rule off
-    reflex: bool | None = None
-    reflex_ms: Annotated[float | None, Field(gt=0, le=10_000)] = None
-    reflex_share: Annotated[float | None, Field(ge=0, le=1)] = None
-    hidden: bool | None = None
-    hidden_share: Annotated[float | None, Field(ge=0, le=1)] = None
-    manual: bool | None = None
-    include: Include | None = None  # "pilot": pilot sessions too
-
-
-def options_from_config(
-    defaults: AnalysisSection, query: AnalysisQuery | None = None
-) -> AnalysisOptions:
-    """Query parameters over a config's [analysis] table (validated at startup)."""
-    q = query or AnalysisQuery()
-
-    def pick(value: Any, default: Any) -> Any:
-        return default if value is None else value
-
-    k = float(pick(q.outlier_sd, defaults.outlier_sd))
-    return AnalysisOptions(
-        exclude_first_step=pick(q.exclude_first, defaults.exclude_first_step),
-        outlier_sd=None if k <= 0 else k,
-        reflex_rule=pick(q.reflex, defaults.reflex_rule),
-        reflex_ms=float(pick(q.reflex_ms, defaults.reflex_ms)),
-        reflex_share=float(pick(q.reflex_share, defaults.reflex_share)),
-        hidden_rule=pick(q.hidden, defaults.hidden_rule),
-        hidden_share=float(pick(q.hidden_share, defaults.hidden_share)),
-        manual_rule=pick(q.manual, defaults.manual_rule),
-        questionnaire_rules=tuple(defaults.questionnaire_rules),
-        include_pilot=q.include == "pilot",
-    )
-
-
-def config_analysis(config_text: str) -> AnalysisSection:
-    """The [analysis] table of a stored study config (another study's defaults, for the
-    exports' exclusion flags); the defaults when the text does not parse."""
-    try:
-        return AnalysisSection.model_validate(tomllib.loads(config_text).get("analysis", {}))
-    except (tomllib.TOMLDecodeError, ValidationError, AttributeError):
-        return AnalysisSection()
 
 
 def analysis_options(runtime: StudyRuntime, query: AnalysisQuery | None = None) -> AnalysisOptions:
