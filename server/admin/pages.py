@@ -5,7 +5,7 @@ from __future__ import annotations
 import hmac
 import secrets
 from typing import Annotated, Literal
-from urllib.parse import quote
+from urllib.parse import quote, urlencode
 
 from fastapi import APIRouter, Form, HTTPException, Query, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
@@ -199,6 +199,12 @@ def analysis_page(
             "labels": POLICY_LABELS,
             "heatmaps": heatmaps,
             "chart": questionnaire_chart(result["questionnaire"]),
+            "query_string": urlencode(
+                {
+                    k: str(v).lower() if isinstance(v, bool) else v
+                    for k, v in query.model_dump(exclude_none=True).items()
+                }
+            ),
             "csrf_token": principal.csrf_token or "",
         },
     )

@@ -3,12 +3,13 @@ const POLL_MS = 5000;
 const COLUMNS = [
   "participant_id", "prolific_pid", "session_id", "status", "policy_order", "current_block",
   "current_maze", "current_step", "progress", "last_seen_at", "mean_rt_ms", "longest_reflex_run",
-  "blur_count", "flags",
+  "blur_count", "flags", "manual_exclusion",
 ];
 
 function cellText(s, key) {
   if (key === "progress") return `${s.answered}/${s.total}`;
-  if (key === "flags") return (s.flags || []).join(", ");
+  if (key === "flags") return [...(s.pilot ? ["pilot"] : []), ...(s.flags || [])].join(", ");
+  if (key === "manual_exclusion") return s.manual_exclusion ? s.manual_exclusion.reason : "";
   if (key === "mean_rt_ms") return s.mean_rt_ms == null ? "" : String(Math.round(s.mean_rt_ms));
   const v = s[key];
   return v == null ? "" : String(v);
@@ -24,6 +25,7 @@ function render(data) {
       td.textContent = cellText(s, key);
       if (key === "status") td.className = `status-${s.status}`;
       if (key === "flags") td.className = "flags";
+      if (key === "manual_exclusion") td.className = "manual";
       tr.appendChild(td);
     }
     return tr;
@@ -48,7 +50,9 @@ function render(data) {
 
 async function poll() {
   try {
-    const resp = await fetch("/api/admin/status.json", { credentials: "same-origin" });
+    const include = new URLSearchParams(window.location.search).get("include");
+    const url = include === "pilot" ? "/api/admin/status.json?include=pilot" : "/api/admin/status.json";
+    const resp = await fetch(url, { credentials: "same-origin" });
     if (resp.status === 401) { window.location.assign("/admin/login"); return; }
     if (resp.ok) render(await resp.json());
   } catch (_err) {

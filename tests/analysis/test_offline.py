@@ -2,48 +2,15 @@
 
 from __future__ import annotations
 
+import csv
 import io
 import json
 import zipfile
 from pathlib import Path
 from typing import Any
 
-import httpx
-import pytest
-from fastapi import FastAPI
-
-from server import simulate
 from server.analysis.__main__ import main
-from tests.admin.conftest import BEARER, new_client
-
-
-@pytest.fixture
-def bundle(client, admin_app: FastAPI, tmp_path: Path) -> Path:  # noqa: ANN001
-    """4 simulated participants, one more who only consented (an id a spreadsheet would run),
-    a manual exclusion: exported as a bundle."""
-    report = simulate.run(
-        "http://testserver",
-        4,
-        observer="model",
-        seed=9,
-        transport_factory=lambda: httpx.ASGITransport(app=admin_app),
-    )
-    assert report.completed == 4, report.as_dict()
-    half = new_client(admin_app)
-    assert half.get("/", params={"participant": "-half+1"}).status_code == 200
-    assert half.post("/api/consent", json={}).status_code == 200
-    sid = report.participants[0].session_id
-    r = client.post(
-        "/api/admin/participants/exclude",
-        json={"session_id": sid, "reason": "said they were distracted"},
-        headers=BEARER,
-    )
-    assert r.status_code == 200, r.text
-    r = client.get("/api/admin/export/bundle.zip", headers=BEARER)
-    assert r.status_code == 200
-    path = tmp_path / "bundle.zip"
-    path.write_bytes(r.content)
-    return path
+from tests.admin.conftest import BEARER
 
 
 def strip(result: dict[str, Any]) -> dict[str, Any]:
@@ -83,8 +50,6 @@ def test_out_writes_every_table_and_figure(bundle: Path, tmp_path: Path, capsys)
     assert len(svgs) == 3 * 2 * 4 + 1
     for svg in svgs:
         assert svg.read_text().startswith("<svg")
-    import csv
-
     table1 = list(csv.DictReader(io.StringIO((out / "tables" / "table1.csv").read_text())))
     assert len(table1) == len(result["table1"]) == 3 * 3
     assert {r["policy"] for r in table1} == {"mdp_s", "mdp_b", "pred_action"}
