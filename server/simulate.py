@@ -3,7 +3,7 @@ server module and never touches the database; it lives in server/ only so that
 `python -m server.simulate` runs wherever the server is installed.
 
     python -m server.simulate --url http://127.0.0.1:8000 --participants 20 [--observer model]
-                              [--seed 0] [--concurrency 10] [--timeout 600]
+                              [--tau 0.1] [--seed 0] [--concurrency 10] [--timeout 600]
 
 Each participant has its own cookie jar: GET /?participant=ID, consent, every step of every trial
 (client UUIDs, retried with the same UUID on transport errors and 5xx), the questionnaire after
@@ -13,6 +13,8 @@ each block, the final questionnaire, complete. Observers:
           observer_psi for the layout received from GET /api/session (parsed and solved here).
 - biased: the first observer_psi action in a fixed order (urdl).
 - random: any of the four keys.
+- softmax: a key drawn with p(a) proportional to exp(Q(s, a) / tau), Q the task MDP's (the
+          solver's task_q for the layout received); --tau in Q units (a move costs 0.04).
 
 Response times are human-like: lognormal around 450 ms, with ~5 % "reflex" answers < 150 ms.
 Timestamps follow a simulated performance clock; nothing sleeps, so a run is bounded by the
@@ -38,7 +40,7 @@ from solver import parse_grid, solve_policy
 
 ACTION_KEYS = ("up", "right", "down", "left")
 ORDER_NAMES = {"u": "up", "r": "right", "d": "down", "l": "left"}
-OBSERVERS = ("model", "biased", "random")
+OBSERVERS = ("model", "biased", "random", "softmax")
 RETRIES = 8
 
 
@@ -73,13 +75,19 @@ class SimulationReport:
 class Observer:
     """Predicts the robot's next move from the layout and the robot's cell."""
 
-    def __init__(self, kind: str, rng: np.random.Generator, order: str = "urdl") -> None:
+    def __init__(
+        self, kind: str, rng: np.random.Generator, order: str = "urdl", tau: float = 0.1
+    ) -> None:
         if kind not in OBSERVERS:
             raise ValueError(f"observer must be one of {', '.join(OBSERVERS)}")
+        if not (tau > 0 and math.isfinite(tau)):
+            raise ValueError(f"tau must be a positive number, got {tau}")
         self.kind = kind
         self.rng = rng
         self.order = [ORDER_NAMES[c] for c in order]
+        self.tau = tau
         self._psi: dict[str, dict[str, list[str]] | None] = {}
+        self._q: dict[str, dict[str, dict[str, float]] | None] = {}
 
     def psi(self, layout: list[str]) -> dict[str, list[str]] | None:
         key = "\n".join(layout)
@@ -91,9 +99,29 @@ class Observer:
                 self._psi[key] = None
         return self._psi[key]
 
+    def q(self, layout: list[str]) -> dict[str, dict[str, float]] | None:
+        key = "\n".join(layout)
+        if key not in self._q:
+            try:
+                self._q[key] = solve_policy(parse_grid(key, kind="maze"), "mdp_s").task_q
+            except Exception:  # noqa: BLE001 - a layout the solver refuses: fall back to random
+                self._q[key] = None
+        return self._q[key]
+
+    def softmax(self, layout: list[str], cell: str) -> str:
+        """A key drawn from the softmax of the task MDP's Q at the robot's cell."""
+        q = (self.q(layout) or {}).get(cell)
+        if not q:
+            return ACTION_KEYS[int(self.rng.integers(4))]
+        values = np.array([q[a] for a in ACTION_KEYS]) / self.tau
+        p = np.exp(values - values.max())
+        return ACTION_KEYS[int(self.rng.choice(len(p), p=p / p.sum()))]
+
     def predict(self, layout: list[str], cell: str) -> str:
         if self.kind == "random":
             return ACTION_KEYS[int(self.rng.integers(4))]
+        if self.kind == "softmax":
+            return self.softmax(layout, cell)
         psi = self.psi(layout)
         options = (psi or {}).get(cell) or list(ACTION_KEYS)
         if self.kind == "biased":
@@ -257,6 +285,7 @@ async def simulate(
     participants: int,
     *,
     observer: str = "model",
+    tau: float = 0.1,
     seed: int = 0,
     concurrency: int | None = None,
     timeout_s: float = 600.0,
@@ -266,6 +295,7 @@ async def simulate(
     """Run `participants` simulated participants, at most `concurrency` at once, within timeout_s.
 
     A participant that fails is reported with its error; the others go on."""
+    Observer(observer, np.random.default_rng(0), tau=tau)  # a bad observer or tau fails here, once
     t0 = time.perf_counter()
     root = np.random.SeedSequence(seed)
     children = root.spawn(participants)
@@ -280,7 +310,7 @@ async def simulate(
                 return await run_participant(
                     base_url,
                     pid,
-                    Observer(observer, rng),
+                    Observer(observer, rng, tau=tau),
                     rng,
                     transport=transport_factory() if transport_factory else None,
                 )
@@ -308,15 +338,21 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--participants", type=int, required=True)
     ap.add_argument("--observer", choices=OBSERVERS, default="model")
+    ap.add_argument(
+        "--tau", type=float, default=0.1, help="softmax observer's temperature (Q units)"
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--concurrency", type=int, default=None)
     ap.add_argument("--timeout", type=float, default=600.0, help="overall time bound (s)")
     ap.add_argument("--prefix", default="sim", help="participant id prefix")
     args = ap.parse_args(argv)
+    if not (args.tau > 0 and math.isfinite(args.tau)):
+        ap.error(f"--tau must be a positive number, got {args.tau}")
     report = run(
         args.url,
         args.participants,
         observer=args.observer,
+        tau=args.tau,
         seed=args.seed,
         concurrency=args.concurrency,
         timeout_s=args.timeout,

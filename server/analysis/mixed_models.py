@@ -33,6 +33,11 @@ VC_PRIOR_SD = 1.0
 # optimum in a fraction of the time (docs/benchmarks.md).
 LMM_METHOD = ("powell", "nm")
 Z95 = float(stats.norm.ppf(0.975))
+# A random intercept's posterior-mode log SD below this (SD < 0.001 on the logit scale) has
+# collapsed; |gradient| below MAP_GRADIENT_TOL is a found mode even when BFGS reports precision
+# loss (it does on large data sets, at |gradient| ~ 1e-5).
+SINGULAR_LOG_SD = math.log(1e-3)
+MAP_GRADIENT_TOL = 1e-3
 
 
 def _frame(
@@ -96,11 +101,14 @@ def _fit(fn: Any, out: dict[str, Any]) -> Any:
     return result
 
 
-def mixed_logistic(counted: pd.DataFrame, conditions: Sequence[str]) -> dict[str, Any]:
+def mixed_logistic(
+    counted: pd.DataFrame, conditions: Sequence[str], seed: int = 0
+) -> dict[str, Any]:
     """correct ~ condition + (1 | participant) + (1 | maze), BinomialBayesMixedGLM.fit_map.
 
     Estimates are posterior modes, se the posterior SD of the Laplace approximation, and the 95 %
-    interval mode +- 1.96 SD: an approximate credible interval under the priors above."""
+    interval mode +- 1.96 SD: an approximate credible interval under the priors above. `seed`
+    seeds the optimiser's random start of the random effects."""
     df, random, why = _frame(counted, conditions)
     out = _base(df, conditions, random)
     out["model"] = "statsmodels BinomialBayesMixedGLM, fit_map (Laplace approximation)"
@@ -112,12 +120,31 @@ def mixed_logistic(counted: pd.DataFrame, conditions: Sequence[str]) -> dict[str
     if why is not None:
         out["error"] = why
         return out
-    vc = {f: f"0 + C({f})" for f in random}
-    model = BinomialBayesMixedGLM.from_formula(
-        "correct ~ condition", vc, df, vcp_p=VC_PRIOR_SD, fe_p=FE_PRIOR_SD
-    )
-    result = _fit(model.fit_map, out)
-    if result is None:
+    out["dropped_random_intercepts"] = []
+    while True:
+        vc = {f: f"0 + C({f})" for f in random}
+        model = BinomialBayesMixedGLM.from_formula(
+            "correct ~ condition", vc, df, vcp_p=VC_PRIOR_SD, fe_p=FE_PRIOR_SD
+        )
+        result = _fit(lambda m=model: m.fit_map(rng=np.random.default_rng(seed)), out)
+        if result is None:
+            return out
+        # A random intercept with no variance in the data sends the joint posterior mode to
+        # SD -> 0 (the hierarchical "funnel"); the optimiser then stops without converging.
+        # That is lme4's singular fit: drop the component and refit without it.
+        collapsed = [
+            n for n, v in zip(model.vcp_names, result.vcp_mean, strict=True) if v < SINGULAR_LOG_SD
+        ]
+        if not collapsed or len(collapsed) == len(random):
+            break
+        out["dropped_random_intercepts"] += collapsed
+        random = [f for f in random if f not in collapsed]
+    out["random_intercepts"] = random
+    retvals = result.optim_retvals
+    gradient = float(np.sqrt(np.sum(np.asarray(retvals.jac) ** 2)))
+    out["converged"] = bool(retvals.success) or gradient < MAP_GRADIENT_TOL
+    if not out["converged"]:
+        out["error"] = f"the posterior mode was not found (|gradient| = {gradient:.3g})"
         return out
     for name, m, s in zip(model.fep_names, result.fe_mean, result.fe_sd, strict=True):
         lo, hi = m - Z95 * s, m + Z95 * s

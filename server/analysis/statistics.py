@@ -517,7 +517,7 @@ def compute_statistics(
     }
     if mixed_models:
         out["mixed_models"] = {
-            "correct": mixed_logistic(counted, design.conditions),
+            "correct": mixed_logistic(counted, design.conditions, seed=seed),
             "log_rt": mixed_log_rt(counted, design.conditions),
         }
     if expectations is not None:
