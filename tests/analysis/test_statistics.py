@@ -331,11 +331,12 @@ def test_a_random_intercept_without_variance_is_dropped(tmp_path: Path) -> None:
     got = compute_statistics(
         pd.read_csv(path), Design("within", CONDITIONS), n_resamples=200, seed=SEED
     )["mixed_models"]["correct"]
-    if got["dropped_random_intercepts"]:
-        assert got["dropped_random_intercepts"] == ["participant"]
-        model = BinomialBayesMixedGLM.from_formula("correct ~ condition", {"maze": VC["maze"]}, df)
-        res = model.fit_map(rng=np.random.default_rng(SEED))
-        assert close(got["coefficients"][1]["estimate"], res.fe_mean[1], 1e-6)
+    assert got["dropped_random_intercepts"] == ["participant"]
+    assert got["random_intercepts"] == ["maze"]
+    model = BinomialBayesMixedGLM.from_formula("correct ~ condition", {"maze": VC["maze"]}, df)
+    res = model.fit_map(rng=np.random.default_rng(SEED))
+    for c, m in zip(got["coefficients"], res.fe_mean, strict=True):
+        assert close(c["estimate"], m, 1e-6)
     assert "error" not in got and got["converged"]
 
 
