@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable, Mapping, Sequence
+from functools import partial
 from itertools import combinations
 from typing import Any
 
@@ -130,7 +131,7 @@ def wilcoxon_pairwise(
         elif np.all(x == y):
             row["error"] = "every difference is zero (all ties)"
         else:
-            res = _call(lambda x=x, y=y: stats.wilcoxon(x, y), f"{where} {a} vs {b}", warn)
+            res = _call(partial(stats.wilcoxon, x, y), f"{where} {a} vs {b}", warn)
             row.update(statistic=finite(res.statistic), p=finite(res.pvalue))
             row["effect_size"] = matched_pairs_rank_biserial(x, y)
         rows.append(row)
@@ -193,11 +194,8 @@ def mann_whitney_pairwise(
         elif np.unique(np.concatenate([x, y])).size == 1:
             row["error"] = "every participant has the same value (all ties)"
         else:
-            res = _call(
-                lambda x=x, y=y: stats.mannwhitneyu(x, y, alternative="two-sided"),
-                f"{where} {a} vs {b}",
-                warn,
-            )
+            test = partial(stats.mannwhitneyu, x, y, alternative="two-sided")
+            res = _call(test, f"{where} {a} vs {b}", warn)
             row.update(statistic=finite(res.statistic), p=finite(res.pvalue))
             row["effect_size"] = rank_biserial_u(float(res.statistic), int(x.size), int(y.size))
         rows.append(row)

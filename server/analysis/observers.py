@@ -28,8 +28,8 @@ import numpy as np
 import pandas as pd
 from scipy import optimize, special
 
+from server.analysis.long_table import TRAJECTORY, counted_predictions, prediction_frame
 from server.analysis.nonparametric import finite
-from server.analysis.statistics import TRAJECTORY, counted_predictions, prediction_frame
 from solver import PolicySolution, config_grid, config_test_grids, solve_options, solve_policy
 
 __all__ = [
