@@ -10,6 +10,7 @@ and p-value is scipy's. Definitions in docs/analysis.md, "Statistics".
 
 from __future__ import annotations
 
+import gc
 import math
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -64,7 +65,14 @@ def holm(pvalues: Sequence[float | None]) -> list[float | None]:
     idx = [i for i, p in enumerate(pvalues) if p is not None]
     out: list[float | None] = [None] * len(pvalues)
     if idx:
-        _, adjusted, _, _ = multipletests([pvalues[i] for i in idx], method="holm")
+        # statsmodels' Holm branch calls gc.collect(), a full collection that costs ~0.1-1 s
+        # with a large analysis in memory; frozen objects are skipped by it (and unfrozen
+        # right after, so nothing is kept that would otherwise be freed).
+        gc.freeze()
+        try:
+            _, adjusted, _, _ = multipletests([pvalues[i] for i in idx], method="holm")
+        finally:
+            gc.unfreeze()
         for i, q in zip(idx, adjusted, strict=True):
             out[i] = finite(q)
     return out
