@@ -29,8 +29,9 @@ __all__ = ["FE_PRIOR_SD", "VC_PRIOR_SD", "LMM_METHOD", "mixed_log_rt", "mixed_lo
 FE_PRIOR_SD = 2.0
 VC_PRIOR_SD = 1.0
 # Derivative-free optimisers on the two variance ratios: statsmodels' analytic score for one big
-# group of crossed effects costs seconds per call; Powell (then Nelder-Mead) reach the same REML
-# optimum in a fraction of the time (docs/benchmarks.md).
+# group of crossed effects costs seconds per call, and its gradient path stopped below the REML
+# optimum on our test data; Powell (then Nelder-Mead) reach it 7x faster on 200 participants
+# (docs/analysis.md, "Speed").
 LMM_METHOD = ("powell", "nm")
 Z95 = float(stats.norm.ppf(0.975))
 # A random intercept's posterior-mode log SD below this (SD < 0.001 on the logit scale) has
