@@ -22,9 +22,12 @@ from server.analysis.paper import AnalysisOptions, StepRow, TrajectoryRow, table
 from server.analysis.statistics import (
     Design,
     compute_statistics,
+    model_expectations,
     prediction_frame,
 )
+from server.study.runtime import build_runtime
 from tests.analysis.longtable import CONDITIONS, MAZES, expectations, make_rows, write_csv
+from tests.analysis.simulated import paper_study
 
 SEED = 7
 RESAMPLES = 2000  # enough for the checks; the default is 9999
@@ -120,6 +123,29 @@ def test_wilcoxon_holm_rank_biserial(within: dict[str, Any], within_csv: Path) -
     check_wilcoxon(within["overall"]["pairwise"], errors_wide(within_csv))
     for maze in MAZES:
         check_wilcoxon(within["mazes"][maze]["pairwise"], errors_wide(within_csv, maze))
+
+
+def test_json_ready(within: dict[str, Any], between: dict[str, Any]) -> None:
+    # Plain Python numbers only (json refuses numpy's), no NaN or infinity anywhere.
+    json.dumps(within, allow_nan=False)
+    json.dumps(between, allow_nan=False)
+    assert within["conditions"][0] == {"name": "mdp_s", "label": "MDP-s"}
+    assert within["warnings"] == [w for w in within["warnings"] if isinstance(w, str)]
+
+
+def test_model_expectations_from_the_runtime() -> None:
+    loaded, solutions = paper_study()
+    runtime = build_runtime(loaded, solutions, 0)
+    starts = {m: runtime.grids[m].start for m in ("M1", "M7")}
+    got = model_expectations(runtime, [*CONDITIONS, "pred_state"], ["M1", "M7"], starts)
+    assert set(got) == set(CONDITIONS)  # pred_state is not solved in this study: left out
+    for c in CONDITIONS:
+        for m in ("M1", "M7"):
+            e = got[c][m]
+            assert e["err_p"] == runtime.model_err_p(m, c)
+            assert e["cell_error"] == runtime.model_cell_error(m, c)
+            assert e["err_p_counted"] == pytest.approx(e["err_p"] - e["cell_error"][starts[m]])
+    assert got["mdp_s"]["M1"]["err_p"] == pytest.approx(2.90625)  # Table 1: 2.91
 
 
 def test_pairwise_keys_are_the_contract(within: dict[str, Any]) -> None:
