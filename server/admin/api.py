@@ -38,12 +38,14 @@ def status(
 def analysis_json(
     db: ReadDbDep,
     runtime: RuntimeDep,
+    services: ServicesDep,
     principal: AdminDep,
     query: Annotated[service.AnalysisQuery, Query()],
 ) -> dict[str, Any]:
     """The analysis of the current study: exclusions, Table 1, heatmap cells, questionnaire,
     rankings (query parameters override the config's [analysis] defaults)."""
-    return service.run_analysis(db, runtime, service.analysis_options(runtime, query))
+    options = service.analysis_options(runtime, query)
+    return service.run_analysis(db, runtime, options, services.analysis_cache)
 
 
 @router.post("/participants/exclude")

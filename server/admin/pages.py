@@ -173,7 +173,7 @@ def analysis_page(
     """Exclusion rules (switchable), Table 1, heatmaps (error, RT, reflex, model error),
     questionnaire chart, ranking tables."""
     options = service.analysis_options(runtime, query)
-    result = service.run_analysis(db, runtime, options)
+    result = service.run_analysis(db, runtime, options, services.analysis_cache)
     layouts = result["layouts"]
     heatmaps = []
     for hm in result["heatmaps"]:

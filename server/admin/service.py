@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session
 
 from server.admin import store
 from server.admin.auth import AdminPrincipal
+from server.admin.cache import AnalysisCache
 from server.analysis import AnalysisOptions, pipeline, quality_flags
 from server.analysis.options import (
     AnalysisQuery,
@@ -40,10 +41,26 @@ def analysis_options(runtime: StudyRuntime, query: AnalysisQuery | None = None) 
     return options_from_config(runtime.config.analysis, query)
 
 
-def run_analysis(db: Session, runtime: StudyRuntime, options: AnalysisOptions) -> dict[str, Any]:
-    """The current study's analysis: its Dataset from the database through the one pipeline."""
-    dataset = store.load_dataset(db, runtime.config_id, runtime.content_hash, runtime.config_text)
-    return pipeline.run(dataset, runtime, options)
+def run_analysis(
+    db: Session,
+    runtime: StudyRuntime,
+    options: AnalysisOptions,
+    cache: AnalysisCache | None = None,
+) -> dict[str, Any]:
+    """The current study's analysis: its Dataset from the database through the one pipeline;
+    with `cache`, computed once per (study, options, data fingerprint). The result is shared:
+    callers read it, never change it."""
+
+    def compute() -> dict[str, Any]:
+        dataset = store.load_dataset(
+            db, runtime.config_id, runtime.content_hash, runtime.config_text
+        )
+        return pipeline.run(dataset, runtime, options)
+
+    if cache is None:
+        return compute()
+    key = (runtime.study_id, runtime.content_hash, options, store.data_fingerprint(db))
+    return cache.get_or_compute(key, compute)
 
 
 def status_data(

@@ -27,6 +27,7 @@ class AnalysisQuery(BaseModel):
     hidden_share: Annotated[float | None, Field(ge=0, le=1)] = None
     manual: bool | None = None
     include: Include | None = None  # "pilot": pilot sessions too
+    mixed_models: bool | None = None
 
 
 def options_from_config(
@@ -50,6 +51,8 @@ def options_from_config(
         manual_rule=pick(q.manual, defaults.manual_rule),
         questionnaire_rules=tuple(defaults.questionnaire_rules),
         include_pilot=q.include == "pilot",
+        mixed_models=pick(q.mixed_models, defaults.mixed_models),
+        bootstrap_seed=defaults.bootstrap_seed,
     )
 
 
@@ -60,5 +63,3 @@ def config_analysis(config_text: str) -> AnalysisSection:
         return AnalysisSection.model_validate(tomllib.loads(config_text).get("analysis", {}))
     except (tomllib.TOMLDecodeError, ValidationError, AttributeError):
         return AnalysisSection()
-
-

@@ -38,6 +38,8 @@ class AnalysisOptions:
     manual_rule: bool = True  # the researcher's audited exclusions
     questionnaire_rules: tuple[str, ...] = ("manual", "reflex", "hidden")
     include_pilot: bool = False  # pilot sessions (sessions.pilot) are left out unless asked
+    mixed_models: bool = True  # the statistics' mixed-effects models (the slow part)
+    bootstrap_seed: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -51,6 +53,8 @@ class AnalysisOptions:
             "manual_rule": self.manual_rule,
             "questionnaire_rules": list(self.questionnaire_rules),
             "include_pilot": self.include_pilot,
+            "mixed_models": self.mixed_models,
+            "bootstrap_seed": self.bootstrap_seed,
         }
 
 

@@ -245,6 +245,10 @@ class AnalysisSection(_Strict):
         "reflex",
         "hidden",
     ]
+    # The two mixed-effects models are the slow part of the statistics (about 30 s at 200
+    # participants); false leaves them out (analysis.json?mixed_models=false does it per request).
+    mixed_models: bool = True
+    bootstrap_seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0  # written into the output
 
 
 class StudyConfig(BaseModel):

@@ -81,6 +81,12 @@ def test_model_observer_matches_err_p(live_app: Callable[..., ThreadServer]) -> 
     assert cat["n"] == N
     se_h = cat["err_h_sd"] / math.sqrt(cat["n"])
     assert abs(cat["err_h"] - cat["err_p_counted"]) <= K * se_h, cat
+    # The statistics and observer models run on the same included rows: all N sessions, and the
+    # paper's observer (uniform over psi, no lapse) is what generated these predictions.
+    assert analysis["statistics"]["overall"]["friedman"]["n"] == N
+    pooled = analysis["observer_models"]["pooled"]
+    assert pooled["best"] == "psi" and pooled["models"]["psi"]["epsilon"] < 0.02, pooled
+    assert len(analysis["observer_models"]["participants"]) == N
 
 
 def test_other_observers_run(live_app: Callable[..., ThreadServer]) -> None:
