@@ -27,11 +27,13 @@ from server.admin.throttle import LoginThrottle
 from server.db import engine as dbengine
 from server.db.writer import CommitFailed, Writer
 from server.deps import Services
-from server.errors import FieldError, Incomplete, StoreError
+from server.errors import FieldError, Incomplete, StoreError, TooManyRequests
 from server.middleware import docs_kwargs
 from server.participant import pages as participant_pages
 from server.participant import routes as participant_routes
 from server.participant.cache import HotPathCache
+from server.participant.entry_limit import EntryLimiter
+from server.participant.links import Links
 from server.settings import Settings
 from server.study.config import LoadedConfig, load_config
 from server.study.registry import record_study, solver_version
@@ -94,7 +96,10 @@ def _install_error_handlers(app: FastAPI) -> None:
             }
         elif isinstance(exc, Incomplete):
             content["missing"] = exc.missing
-        return JSONResponse(content, status_code=exc.status_code)
+        headers = None
+        if isinstance(exc, TooManyRequests):
+            headers = {"Retry-After": str(exc.retry_after)}
+        return JSONResponse(content, status_code=exc.status_code, headers=headers)
 
     @app.exception_handler(CommitFailed)
     async def _commit_failed(_request: Request, _exc: CommitFailed) -> JSONResponse:
@@ -143,6 +148,8 @@ def make_services(settings: Settings) -> Services:
         templates=Jinja2Templates(directory=str(settings.templates_dir)),
         asset_version=asset_version(settings.static_dir),
         login_throttle=LoginThrottle(),
+        links=Links(settings.secret_key.get_secret_value() if settings.secret_key else ""),
+        entry_limiter=EntryLimiter(settings.entry_rate),
     )
 
 

@@ -20,6 +20,8 @@ from sqlalchemy.orm import sessionmaker as SessionMaker
 from server.admin.throttle import LoginThrottle
 from server.db.writer import Writer
 from server.participant.cache import HotPathCache
+from server.participant.entry_limit import EntryLimiter
+from server.participant.links import Links
 from server.settings import Settings
 from server.study.runtime import StudyRuntime
 
@@ -37,6 +39,8 @@ class Services:
     templates: Jinja2Templates
     asset_version: str
     login_throttle: LoginThrottle
+    links: Links  # the entry and pilot tokens (server/participant/links.py)
+    entry_limiter: EntryLimiter
     _runtime: StudyRuntime | None = field(default=None, repr=False)
 
     @property

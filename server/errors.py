@@ -55,3 +55,13 @@ class Incomplete(StoreError):
     def __init__(self, missing: dict[str, Any]) -> None:
         super().__init__("the study is not finished: some responses are missing")
         self.missing = missing
+
+
+class TooManyRequests(StoreError):
+    """429: over a rate limit; `retry_after` whole seconds (the Retry-After header)."""
+
+    status_code = 429
+
+    def __init__(self, retry_after: int) -> None:
+        super().__init__(f"too many requests; try again in {retry_after} s")
+        self.retry_after = retry_after

@@ -48,6 +48,10 @@ class Settings(BaseSettings):
     secret_key: SecretStr | None = None  # unset -> generated once, kept in <data_dir>/secret_key
     debug: bool = False
     sqlite_busy_timeout_ms: int = 10_000
+    # Entries (GET /, and consents that create a session) per client address, in `limits`'
+    # notation ("30/minute"); a pilot link's lifetime (docs/study.md "Entry", "Pilot runs").
+    entry_rate: str = "30/minute"
+    pilot_link_days: float = 7.0
     templates_dir: Path = ROOT / "templates"
     static_dir: Path = ROOT / "static"
 

@@ -1,5 +1,7 @@
-"""Entry (GET /): resolve the link's ids and the cookie to a session, creating the participant,
-the session, its assignment and every trial in one transaction (docs/api.md "Identity")."""
+"""Entry: GET / resolves the link's ids and the cookie to a stored session to resume, else the
+page gets an entry token and nothing is stored; POST /api/consent with that token creates the
+participant, the session, its assignment and every trial in one transaction (docs/api.md
+"Identity")."""
 
 from __future__ import annotations
 
@@ -9,11 +11,11 @@ import uuid
 from dataclasses import dataclass
 from datetime import timedelta
 
-from sqlalchemy import func, select, text
+from sqlalchemy import false, func, select, text
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from server.clock import utcnow
+from server.clock import iso, utcnow
 from server.db.models import (
     Assignment,
     Participant,
@@ -21,7 +23,9 @@ from server.db.models import (
     SessionStatus,
     Trial,
 )
-from server.errors import FieldError, Forbidden
+from server.errors import Forbidden
+from server.participant.gates import check_writable
+from server.participant.links import EntryTicket
 from server.participant.sessions import session_by_token, touch
 from server.study.assignment import plan
 from server.study.runtime import StudyRuntime
@@ -37,57 +41,108 @@ class EntryIds:
     prolific_study_id: str | None
     prolific_session_id: str | None
     user_agent: str | None
+    pilot: bool = False
 
 
-def enter(
-    db: Session, runtime: StudyRuntime, ids: EntryIds, cookie_token: str | None
-) -> tuple[ParticipantSession, str | None]:
-    """Resolve GET / (docs/api.md "Identity"): (session, new cookie token or None to keep it)."""
+def _latest_session(
+    db: Session, runtime: StudyRuntime, external_id: str
+) -> ParticipantSession | None:
+    """The participant's session that a new arrival with this id must resume, if any: the one in
+    progress, or (with allow_repeat = false) the last one whatever its status."""
+    participant_id = db.scalar(
+        select(Participant.id).where(
+            Participant.study_id == runtime.study_id, Participant.external_id == external_id
+        )
+    )
+    if participant_id is None:
+        return None
+    latest = db.scalars(
+        select(ParticipantSession)
+        .where(ParticipantSession.participant_id == participant_id)
+        .order_by(ParticipantSession.id.desc())
+        .limit(1)
+    ).one_or_none()
     study = runtime.config.study
+    if latest is not None and (
+        latest.status == SessionStatus.IN_PROGRESS or not study.allow_repeat
+    ):
+        return latest
+    return None
+
+
+def _cookie_session(
+    db: Session, runtime: StudyRuntime, ids: EntryIds, cookie_token: str | None
+) -> ParticipantSession | None:
     current = session_by_token(db, cookie_token) if cookie_token else None
-    if current is not None and current.participant.study_id != runtime.study_id:
-        current = None
-    if current is not None and ids.external_id in (None, current.participant.external_id):
+    if current is None or current.participant.study_id != runtime.study_id:
+        return None
+    return current if ids.external_id in (None, current.participant.external_id) else None
+
+
+def has_session(
+    db: Session, runtime: StudyRuntime, ids: EntryIds, cookie_token: str | None
+) -> bool:
+    """GET /'s read-only first look: does this arrival resume a stored session? Anything else
+    is a new arrival, answered with an entry token and no row (docs/api.md "Identity")."""
+    if _cookie_session(db, runtime, ids, cookie_token) is not None:
+        return True
+    return ids.external_id is not None and _latest_session(db, runtime, ids.external_id) is not None
+
+
+def resume(
+    db: Session, runtime: StudyRuntime, ids: EntryIds, cookie_token: str | None
+) -> tuple[bool, str | None]:
+    """The write of a resuming GET / (run by the writer): (resumed, new cookie token or None to
+    keep the cookie). (False, None) if there is nothing to resume after all."""
+    current = _cookie_session(db, runtime, ids, cookie_token)
+    if current is not None:
         touch(current)
         db.commit()
-        return current, None
+        return True, None
+    latest = _latest_session(db, runtime, ids.external_id) if ids.external_id else None
+    if latest is None:
+        return False, None
+    if not runtime.config.study.resume_by_participant_id:
+        raise Forbidden("this participant id already has a session in another browser")
+    token = new_token()
+    latest.token_hash = hash_token(token)
+    touch(latest)
+    db.commit()
+    log.info("session %s resumed by participant id (new token)", latest.public_id)
+    return True, token
 
-    external_id = ids.external_id
-    if external_id is None:
-        if study.require_participant_id:
-            raise FieldError("participant", "this study needs a participant id in the link")
-        external_id = f"anon-{uuid.uuid4()}"
 
+def consent_entry(
+    db: Session, runtime: StudyRuntime, ticket: EntryTicket, token: str, user_agent: str | None
+) -> dict[str, str]:
+    """POST /api/consent with an entry token (run by the writer): the participant, the session
+    (consented), its assignment and every trial, created together. `token` is derived from the
+    ticket, so a retried or double-clicked consent finds the session it made and creates no
+    second one; an id that got a session meanwhile (another browser) resumes it."""
     for attempt in range(2):
-        participant = db.scalars(
-            select(Participant).where(
-                Participant.study_id == runtime.study_id, Participant.external_id == external_id
-            )
-        ).one_or_none()
-        if participant is not None:
-            latest = db.scalars(
-                select(ParticipantSession)
-                .where(ParticipantSession.participant_id == participant.id)
-                .order_by(ParticipantSession.id.desc())
-                .limit(1)
-            ).one_or_none()
-            if latest is not None and (
-                latest.status == SessionStatus.IN_PROGRESS or not study.allow_repeat
-            ):
-                if not study.resume_by_participant_id:
+        sess = session_by_token(db, token)
+        if sess is None:
+            sess = _latest_session(db, runtime, ticket.external_id)
+            if sess is not None:
+                if not runtime.config.study.resume_by_participant_id:
                     raise Forbidden("this participant id already has a session in another browser")
-                token = new_token()
-                latest.token_hash = hash_token(token)
-                touch(latest)
-                db.commit()
-                log.info("session %s resumed by participant id (new token)", latest.public_id)
-                return latest, token
-        try:
-            sess, token = _create_session(db, runtime, participant, external_id, ids)
+                sess.token_hash = hash_token(token)
+        if sess is not None:
+            if sess.participant.study_id != runtime.study_id:
+                raise Forbidden("this entry belongs to another study")
+            check_writable(sess)
+            if sess.consented_at is None:
+                sess.consented_at = utcnow()
+            touch(sess)
             db.commit()
-            return sess, token
+            return {"consented_at": iso(sess.consented_at)}
+        try:
+            sess = _create_session(db, runtime, ticket, token, user_agent)
+            db.commit()
+            assert sess.consented_at is not None
+            return {"consented_at": iso(sess.consented_at)}
         except IntegrityError:
-            # The same external id arrived twice at once: the other request created it; resume it.
+            # The same id or token was created at once by another process: use that one.
             db.rollback()
             if attempt:
                 raise
@@ -100,8 +155,9 @@ def _order_counts(db: Session, runtime: StudyRuntime) -> list[int]:
         select(Assignment.order_index, func.count())
         .join(ParticipantSession, ParticipantSession.id == Assignment.session_id)
         .join(Participant, Participant.id == ParticipantSession.participant_id)
-        .where(Participant.study_id == runtime.study_id)
+        .where(Participant.study_id == runtime.study_id, ParticipantSession.pilot == false())
     )
+    # Sessions exist only once consented (consent_entry), so an entry never holds a slot.
     if study.order_balance == "completed":
         q = q.where(ParticipantSession.status == SessionStatus.COMPLETED)
     elif study.order_balance == "completed_or_active":
@@ -121,27 +177,29 @@ def _order_counts(db: Session, runtime: StudyRuntime) -> list[int]:
 
 
 def _create_session(
-    db: Session,
-    runtime: StudyRuntime,
-    participant: Participant | None,
-    external_id: str,
-    ids: EntryIds,
-) -> tuple[ParticipantSession, str]:
-    """Participant (if new) + session + assignment + every trajectory, flushed together."""
+    db: Session, runtime: StudyRuntime, ticket: EntryTicket, token: str, user_agent: str | None
+) -> ParticipantSession:
+    """Participant (if new) + consented session + assignment + every trajectory, flushed
+    together."""
     study = runtime.config.study
     if db.get_bind().dialect.name == "postgresql":
         # Serialise assignments per study so that two concurrent entries see each other's order.
         db.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": 7_100_000 + runtime.study_id})
+    participant = db.scalars(
+        select(Participant).where(
+            Participant.study_id == runtime.study_id,
+            Participant.external_id == ticket.external_id,
+        )
+    ).one_or_none()
     if participant is None:
         participant = Participant(
             study_id=runtime.study_id,
-            external_id=external_id,
-            prolific_pid=ids.prolific_pid,
-            prolific_study_id=ids.prolific_study_id,
+            external_id=ticket.external_id,
+            prolific_pid=ticket.prolific_pid,
+            prolific_study_id=ticket.prolific_study_id,
         )
         db.add(participant)
         db.flush()
-    token = new_token()
     seed = secrets.randbits(63)
     practice = None
     if runtime.practice_maze is not None and runtime.practice_policy is not None:
@@ -171,10 +229,12 @@ def _create_session(
         participant_id=participant.id,
         token_hash=hash_token(token),
         status=SessionStatus.IN_PROGRESS,
-        prolific_session_id=ids.prolific_session_id,
-        user_agent=(ids.user_agent or "")[:500] or None,
+        prolific_session_id=ticket.prolific_session_id,
+        user_agent=(user_agent or "")[:500] or None,
         started_at=now,
         last_seen_at=now,
+        consented_at=now,
+        pilot=ticket.pilot,
     )
     db.add(sess)
     db.flush()
@@ -205,10 +265,11 @@ def _create_session(
     )
     db.flush()
     log.info(
-        "new session %s for %s: order %d %s",
+        "new session %s for %s: order %d %s%s",
         sess.public_id,
-        external_id,
+        ticket.external_id,
         p.order_index,
         p.policy_order,
+        " (pilot)" if ticket.pilot else "",
     )
-    return sess, token
+    return sess

@@ -25,13 +25,24 @@ def payload_hash(payload: dict[str, Any]) -> str:
 
 @dataclass(frozen=True)
 class Ack:
-    """The 200 answer to a stored response: the same bytes for the first send and every retry."""
+    """The 200 answer to a stored response: the same bytes for the first send and every retry.
+    A prediction's also reveals the robot's move at that step and the cell it leads to, both
+    rebuilt from the stored trajectory (so a retry after a restart gets the same bytes)."""
 
     client_id: str
     received_at: str
+    robot_action: str | None = None
+    next_cell: str | None = None
 
     def as_dict(self) -> dict[str, str]:
-        return {"client_id": self.client_id, "received_at": self.received_at}
+        out = {"client_id": self.client_id, "received_at": self.received_at}
+        if self.robot_action is not None and self.next_cell is not None:
+            out["robot_action"] = self.robot_action
+            out["next_cell"] = self.next_cell
+        return out
+
+    def revealing(self, robot_action: str, next_cell: str) -> Ack:
+        return Ack(self.client_id, self.received_at, robot_action, next_cell)
 
 
 def stored_verdict(

@@ -17,7 +17,18 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, cast
 
-from sqlalchemy import Connection, Table, bindparam, insert, literal_column, select, update
+from sqlalchemy import (
+    Connection,
+    Integer,
+    Table,
+    bindparam,
+    exists,
+    insert,
+    literal_column,
+    or_,
+    select,
+    update,
+)
 
 from server.clock import iso, utcnow
 from server.db import dbapi
@@ -89,11 +100,21 @@ def _insert_prediction(dialect: Any) -> Any:
     need a savepoint, two more round trips. rowcount 1: stored; 0: take the full path."""
     s = _sessions.c
     values = [bindparam(name, type_=_predictions.c[name].type) for name in _PREDICTION_VALUES]
+    earlier = _predictions.alias("earlier")
     rows = select(*values, s.id).where(
         s.id == bindparam("target_session_id"),
         s.token_hash == bindparam("token_hash"),
         s.status == literal_column(f"'{SessionStatus.IN_PROGRESS}'"),
         s.consented_at.is_not(None),
+        # Steps in order: step k only once step k-1 is stored, else a prediction sent ahead would
+        # reveal a later cell, and from it the move asked before (docs/api.md "Reveal").
+        or_(
+            bindparam("previous_step", type_=Integer) < literal_column("0"),
+            exists().where(
+                earlier.c.trajectory_id == bindparam("trajectory_id"),
+                earlier.c.step == bindparam("previous_step", type_=Integer),
+            ),
+        ),
     )
     statement = dbapi.insert_or_ignore(dialect, _predictions).from_select(
         [*_PREDICTION_VALUES, "session_id"], rows
@@ -203,6 +224,12 @@ class PredictionOp:
         b = self.body
         return f"block={b.block} maze_position={b.maze_position} step={b.step}"
 
+    def ack(self, traj: CachedTrajectory, received_at: str) -> Ack:
+        """The acknowledgement, with the move it reveals: from the trajectory, so it is the same
+        for the first answer and every retry (a stored row's received_at is the stored one)."""
+        step = self.body.step
+        return Ack(self.client_id, received_at, traj.actions[step], traj.cells[step + 1])
+
     def target(self) -> HotTarget | None:
         return self.cache.target(self.token_hash, self.body.block, self.body.maze_position)
 
@@ -216,6 +243,7 @@ class PredictionOp:
             client_id=self.client_id,
             trajectory_id=traj.id,
             step=body.step,
+            previous_step=body.step - 1,
             cell=traj.cells[body.step],
             predicted_action=body.key,
             robot_action=robot_action,
@@ -247,7 +275,7 @@ class PredictionOp:
         touched: dict[int, tuple[HotPathCache, list[HotTarget]]] = {}
         for (i, target), ok in zip(ready, stored, strict=True):
             if ok:
-                results[i] = Ack(ops[i].client_id, received_at)
+                results[i] = ops[i].ack(target.trajectory, received_at)
                 touched.setdefault(id(ops[i].cache), (ops[i].cache, []))[1].append(target)
         for cache, targets in touched.values():  # one cache, the app's, outside of tests
             _hot_touch(conn, cache, targets, now)
@@ -271,7 +299,7 @@ class PredictionOp:
         now = utcnow()
         result: Ack | RaiseAfterCommit | None
         if hot.insert_prediction.inserted_each(cur, [self.row(target, now)]) == [True]:
-            result = Ack(self.client_id, iso(now))
+            result = self.ack(traj, iso(now))
         else:
             # Refused: a retry or a conflict (UNIQUE), or the session is closed, withdrawn or no
             # longer this token's. A retry of a stored row still gets its acknowledgement.
@@ -280,6 +308,7 @@ class PredictionOp:
             result = self._existing(conn, sess, traj, now)
             if result is None:
                 check_open(sess, "prediction")
+                self._check_previous_step(conn, traj)
                 raise RuntimeError(f"prediction {self.client_id}: refused, yet no row holds it")
         _hot_touch(conn, self.cache, [target], now)
         return result
@@ -304,7 +333,19 @@ class PredictionOp:
         )
         if isinstance(verdict, str):
             return self._conflict(conn, sess, verdict, now)
-        return verdict
+        return None if verdict is None else self.ack(traj, verdict.received_at)
+
+    def _check_previous_step(self, conn: Connection, traj: CachedTrajectory) -> None:
+        """The 409 of a step sent before the one it follows is stored (the insert's order rule)."""
+        step = self.body.step
+        if step == 0:
+            return
+        p = _predictions.c
+        found = conn.execute(
+            select(p.id).where(p.trajectory_id == traj.id, p.step == step - 1)
+        ).first()
+        if found is None:
+            raise Conflict(f"step {step} is asked only once step {step - 1} is stored")
 
     def _conflict(
         self, conn: Connection, sess: SessionCheck, message: str, now: datetime

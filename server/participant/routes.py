@@ -17,9 +17,11 @@ from sqlalchemy.orm import Session
 from server.db.models import ParticipantSession
 from server.db.writer import session_op
 from server.deps import ReadDbDep, RuntimeDep, ServicesDep
-from server.errors import StoreError, Unauthorized
+from server.errors import StoreError, TooManyRequests, Unauthorized
 from server.participant import state, writes
+from server.participant.entry import consent_entry
 from server.participant.idempotency import Ack
+from server.participant.links import ENTRY_COOKIE
 from server.participant.predictions import PredictionOp
 from server.participant.schemas import (
     CompleteIn,
@@ -35,8 +37,15 @@ from server.participant.sessions import participant_session
 router = APIRouter(prefix="/api", tags=["participant"])
 
 COOKIE_NAME = "pl_session"
+# The session cookie survives a browser restart; resume by participant id covers the rest.
+SESSION_COOKIE_MAX_AGE_S = 14 * 24 * 3600
 T = TypeVar("T")
 NO_STORE = {"Cache-Control": "no-store"}
+
+
+def client_address(request: Request) -> str:
+    """The client's address (the hardening middleware resolves trusted proxies before this)."""
+    return request.client.host if request.client else "unknown"
 
 
 def get_participant(request: Request, db: ReadDbDep, runtime: RuntimeDep) -> ParticipantSession:
@@ -68,16 +77,46 @@ def _ack(ack: Ack) -> JSONResponse:
 
 
 @router.get("/session")
-def get_session_state(db: ReadDbDep, services: ServicesDep, sess: ParticipantDep) -> JSONResponse:
-    """The resume state: protocol texts, every trial with the steps already stored, progress."""
-    body = state.session_state(db, services.runtime, sess, services.hot_cache)
+def get_session_state(request: Request, db: ReadDbDep, services: ServicesDep) -> JSONResponse:
+    """The resume state: protocol texts, every trial with the steps already stored (and only the
+    moves already revealed), progress; before consent, the protocol alone."""
+    runtime = services.runtime
+    token = request.cookies.get(COOKIE_NAME)
+    if not token:
+        ticket = services.links.read_entry(request.cookies.get(ENTRY_COOKIE))
+        if ticket is None:
+            raise Unauthorized.no_session()
+        return JSONResponse(state.entry_state(runtime, ticket), headers=NO_STORE)
+    sess = participant_session(db, runtime, token)
+    body = state.session_state(db, runtime, sess, services.hot_cache)
     return JSONResponse(body, headers=NO_STORE)
 
 
 @router.post("/consent")
 async def post_consent(body: ConsentIn, request: Request, services: ServicesDep) -> JSONResponse:
-    """Record consent (idempotent: the first time is kept)."""
-    return JSONResponse(await write(request, services, writes.record_consent))
+    """Record consent (idempotent: the first time is kept). With an entry token, this creates the
+    session (one, however often it is sent) and sets its cookie."""
+    ticket = None
+    if not request.cookies.get(COOKIE_NAME):
+        ticket = services.links.read_entry(request.cookies.get(ENTRY_COOKIE))
+    if ticket is None:
+        return JSONResponse(await write(request, services, writes.record_consent))
+    address = client_address(request)
+    if not services.entry_limiter.allow("consent", address):
+        raise TooManyRequests(services.entry_limiter.retry_after("consent", address))
+    runtime, links = services.runtime, services.links
+    token = links.session_token(ticket)
+    user_agent = request.headers.get("user-agent")
+    done = await submit_orm(
+        services, lambda db: consent_entry(db, runtime, ticket, token, user_agent)
+    )
+    response = JSONResponse(done, headers=NO_STORE)
+    response.set_cookie(
+        COOKIE_NAME, token, max_age=SESSION_COOKIE_MAX_AGE_S, path="/", httponly=True,
+        samesite="lax", secure=request.url.scheme == "https",
+    )  # fmt: skip
+    response.delete_cookie(ENTRY_COOKIE, path="/")
+    return response
 
 
 # The body is parsed by pydantic's own JSON parser (one pass in Rust) instead of a FastAPI body

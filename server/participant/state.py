@@ -16,6 +16,7 @@ from server.db.models import (
     Trial,
 )
 from server.participant.cache import HotPathCache
+from server.participant.links import EntryTicket
 from server.study.runtime import StudyRuntime
 
 
@@ -65,15 +66,94 @@ def redirect_url(runtime: StudyRuntime, code: str | None) -> str | None:
     return template.replace("{code}", code)
 
 
+def protocol(
+    runtime: StudyRuntime, colors_used: list[str], robot_colors: list[str]
+) -> dict[str, Any]:
+    """The protocol part of the state: every text, timing and label the page shows, from the
+    study config (the page hard-codes none of them)."""
+    study = runtime.config.study
+    texts = study.texts
+    markers = study.robot_markers
+    return {
+        "title": study.title,
+        "consent_html": texts.consent_html,
+        "consent_contact_html": texts.consent_contact_html,
+        "consent_ethics_html": texts.consent_ethics_html,
+        "consent_withdraw_html": texts.consent_withdraw_html,
+        "declined_html": texts.declined_html,
+        "instructions_html": texts.instructions_html,
+        "practice_intro_html": texts.practice_intro_html,
+        "test_intro_html": texts.test_intro_html,
+        "first_block_intro_html": texts.first_block_intro_html or texts.block_intro_html,
+        "block_intro_html": texts.block_intro_html,
+        "questionnaire_intro_html": texts.questionnaire_intro_html,
+        "final_intro_html": texts.final_intro_html,
+        "completion_html": texts.completion_html,
+        "move_delay_ms": study.move_delay_ms,
+        "reveal": study.reveal,
+        "key_feedback": study.key_feedback,
+        "key_feedback_ms": study.key_feedback_ms,
+        "feedback": study.feedback,
+        "fullscreen": study.fullscreen,
+        "device": {"min_width": study.min_window_width, "min_height": study.min_window_height},
+        "likert_labels": list(study.questionnaire.likert_labels),
+        "items": [{"name": i.name, "text": i.text} for i in study.questionnaire.items],
+        "genders": [{"value": g.value, "label": g.label} for g in study.final.genders],
+        "self_describe_value": study.final.self_describe_value,
+        "age_min": study.final.age_min,
+        "age_max": study.final.age_max,
+        "rank_anticipation_prompt": study.final.rank_anticipation_prompt,
+        "rank_logic_prompt": study.final.rank_logic_prompt,
+        "robot_colors": robot_colors,
+        "colors": {c: study.colors[c] for c in colors_used if c in study.colors},
+        "markers": {c: markers[c] for c in colors_used if c in markers},
+        "floor_color": study.floor_color,
+        "goal_color": study.goal_color,
+    }
+
+
+def entry_state(runtime: StudyRuntime, ticket: EntryTicket) -> dict[str, Any]:
+    """GET /api/session before consent (an entry token, no session yet): the protocol for the
+    device check and the consent page, no trials."""
+    return {
+        "session_id": None,
+        "status": "not_started",
+        "consented": False,
+        "pilot": ticket.pilot,
+        "protocol": protocol(runtime, [], []),
+        "trials": [],
+        "questionnaires_done": [],
+        "final_done": False,
+        "completion_code": None,
+        "redirect_url": None,
+        "progress": {"answered": 0, "total": 0},
+    }
+
+
+def revealed(
+    cells: list[str], actions: list[str], answered: list[int], upfront: bool
+) -> tuple[list[str], list[str]]:
+    """What a trial shows of its trajectory: with reveal "after_prediction", cells[0..k] and the
+    moves of steps 0..k-1 (k = the first unanswered step); "upfront": all of it."""
+    if upfront:
+        return list(cells), list(actions)
+    done = set(answered)
+    k = 0
+    while k < len(actions) and k in done:
+        k += 1
+    return list(cells[: k + 1]), list(actions[:k])
+
+
 def session_state(
     db: Session, runtime: StudyRuntime, sess: ParticipantSession, cache: HotPathCache | None = None
 ) -> dict[str, Any]:
-    """GET /api/session: everything the client needs to rebuild its screen (no policy names).
+    """GET /api/session: everything the client needs to rebuild its screen (no policy names, and
+    no move the participant has not predicted yet unless study.reveal = "upfront").
 
     With `cache`, the trajectories read here are handed to the prediction path too: it would
     otherwise read them again at the participant's first prediction."""
     study = runtime.config.study
-    texts = study.texts
+    upfront = study.reveal == "upfront"
     trajectories = _trajectories(db, sess)
     if cache is not None:
         cache.remember(
@@ -84,50 +164,33 @@ def session_state(
         )
     answered = _answered(db, sess)
     colors_used = sorted({t.robot_color for t in trajectories})
-    trials = [
-        {
-            "phase": t.phase,
-            "block": t.block,
-            "maze_position": t.maze_position,
-            "maze": t.maze,
-            "robot_color": t.robot_color,
-            "layout": list(runtime.grids[t.maze].rows),
-            "cells": t.cells,
-            "actions": t.actions,
-            "answered": answered.get(t.id, []),
-        }
-        for t in trajectories
-    ]
+    trials = []
+    for t in trajectories:
+        steps = answered.get(t.id, [])
+        cells, actions = revealed(t.cells, t.actions, steps, upfront)
+        trials.append(
+            {
+                "phase": t.phase,
+                "block": t.block,
+                "maze_position": t.maze_position,
+                "maze": t.maze,
+                "robot_color": t.robot_color,
+                "layout": list(runtime.grids[t.maze].rows),
+                "steps": len(t.actions),
+                "cells": cells,
+                "actions": actions,
+                "answered": steps,
+            }
+        )
     total = sum(len(t.actions) for t in trajectories)
+    robot_colors = list(sess.assignment.robot_colors) if sess.assignment else []
     # No touch here: this is a read (a read session); GET / and every write keep last_seen_at.
     return {
         "session_id": sess.public_id,
         "status": sess.status,
         "consented": sess.consented,
-        "protocol": {
-            "title": study.title,
-            "consent_html": texts.consent_html,
-            "instructions_html": texts.instructions_html,
-            "practice_intro_html": texts.practice_intro_html,
-            "test_intro_html": texts.test_intro_html,
-            "block_intro_html": texts.block_intro_html,
-            "questionnaire_intro_html": texts.questionnaire_intro_html,
-            "final_intro_html": texts.final_intro_html,
-            "completion_html": texts.completion_html,
-            "move_delay_ms": study.move_delay_ms,
-            "feedback": study.feedback,
-            "fullscreen": study.fullscreen,
-            "likert_labels": list(study.questionnaire.likert_labels),
-            "items": [{"name": i.name, "text": i.text} for i in study.questionnaire.items],
-            "genders": [{"value": g.value, "label": g.label} for g in study.final.genders],
-            "self_describe_value": study.final.self_describe_value,
-            "age_min": study.final.age_min,
-            "age_max": study.final.age_max,
-            "rank_anticipation_prompt": study.final.rank_anticipation_prompt,
-            "rank_logic_prompt": study.final.rank_logic_prompt,
-            "robot_colors": list(sess.assignment.robot_colors) if sess.assignment else [],
-            "colors": {c: study.colors[c] for c in colors_used if c in study.colors},
-        },
+        "pilot": bool(sess.pilot),
+        "protocol": protocol(runtime, colors_used, robot_colors),
         "trials": trials,
         "questionnaires_done": _questionnaire_blocks(db, sess),
         "final_done": _final_done(db, sess),

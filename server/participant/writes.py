@@ -281,7 +281,9 @@ def complete(db: Session, runtime: StudyRuntime, sess: ParticipantSession) -> di
     check_writable(sess)
     if sess.status != SessionStatus.COMPLETED:
         missing = missing_responses(db, sess)
-        if missing["consent"] or missing["steps"] or missing["questionnaires"] or missing["final"]:
+        # A pilot may skip mazes (its pilot bar): their steps stay unanswered. Never a real run.
+        steps_missing = bool(missing["steps"]) and not sess.pilot
+        if missing["consent"] or steps_missing or missing["questionnaires"] or missing["final"]:
             db.rollback()
             raise Incomplete(missing)
         fixed = runtime.config.study.completion_code

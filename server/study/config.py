@@ -77,17 +77,28 @@ class Practice(_Strict):
 
 
 class Texts(_Strict):
-    """Screen texts (HTML, trusted: they come from the experimenter's file). {color} in
-    block_intro_html is replaced by the robot's color name."""
+    """Screen texts (HTML, trusted: they come from the experimenter's file). {color} (the robot's
+    color name) and {marker} (its marker) are filled in by the page in the block and
+    questionnaire texts; block 1 shows first_block_intro_html when it is set (it should not
+    speak of "the previous robot"), every later block block_intro_html."""
 
     consent_html: Html
     instructions_html: Html
     practice_intro_html: Html = ""
     test_intro_html: Html = ""
+    first_block_intro_html: Html = ""
     block_intro_html: Html = ""
     questionnaire_intro_html: Html = ""
     final_intro_html: Html = ""
     completion_html: Html = ""
+    # The consent page: who to contact, the ethics approval, how to withdraw (each shown when set),
+    # and the page shown after "No, I do not agree".
+    consent_contact_html: Html = ""
+    consent_ethics_html: Html = ""
+    consent_withdraw_html: Html = ""
+    declined_html: Html = (
+        "<p>You chose not to take part. Thank you for your time; you can close this page.</p>"
+    )
 
 
 class Questionnaire(_Strict):
@@ -128,6 +139,25 @@ class Final(_Strict):
         return self
 
 
+def relative_luminance(color: str) -> float:
+    """WCAG 2 relative luminance of "#rrggbb"."""
+    channels = [int(color[i : i + 2], 16) / 255 for i in (1, 3, 5)]
+    linear = [c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in channels]
+    return 0.2126 * linear[0] + 0.7152 * linear[1] + 0.0722 * linear[2]
+
+
+def contrast_ratio(a: str, b: str) -> float:
+    """WCAG 2 contrast ratio of two "#rrggbb" colors (1..21)."""
+    high, low = sorted((relative_luminance(a), relative_luminance(b)), reverse=True)
+    return (high + 0.05) / (low + 0.05)
+
+
+MIN_ROBOT_CONTRAST = 3.0  # WCAG 2.1 1.4.11, non-text contrast: every robot vs the floor and goal
+# Shapes, not letters: a letter would read as a word ("G" for goal, "B" for blue in one language).
+DEFAULT_MARKERS = ("●", "▲", "■", "◆", "★", "✚", "⬟", "✖")
+HexColor = Annotated[str, StringConstraints(pattern=r"^#[0-9a-fA-F]{6}$")]
+
+
 class StudySection(_Strict):
     """[study]: every protocol setting; paper.toml carries the paper's values."""
 
@@ -144,9 +174,24 @@ class StudySection(_Strict):
     bias_sampling: Literal["uniform", "balanced"] = "balanced"
     robot_colors: list[Name]
     shuffle_colors: bool = True
-    colors: dict[str, Annotated[str, StringConstraints(pattern=r"^#[0-9a-fA-F]{6}$")]]
+    colors: dict[str, HexColor]
+    # A marker per robot color (one or two characters), shown in the maze, the questionnaires and
+    # the rankings so that robots are told apart without color vision; unset colors get a shape.
+    markers: dict[str, Annotated[str, StringConstraints(min_length=1, max_length=2)]] = {}
+    floor_color: HexColor = "#faf8f2"
+    goal_color: HexColor = "#fff3b0"
     max_moves: int = Field(500, ge=1, le=100_000)  # safety cap on a sampled test trajectory
     move_delay_ms: int = Field(300, ge=0, le=10_000)
+    # When the robot's moves reach the page: one at a time in the acknowledgement of each stored
+    # prediction ("after_prediction"), or the whole trajectory in GET /api/session ("upfront": the
+    # page never waits for the network, but the answer key is in the page; docs/timing.md).
+    reveal: Literal["after_prediction", "upfront"] = "after_prediction"
+    # The chosen arrow shown for key_feedback_ms after a press (never whether it was right).
+    key_feedback: bool = True
+    key_feedback_ms: int = Field(150, ge=0, le=2_000)
+    # The device check before consent: the smallest window (CSS pixels) the task fits in.
+    min_window_width: int = Field(1000, ge=200, le=10_000)
+    min_window_height: int = Field(600, ge=200, le=10_000)
     feedback: bool = False
     fullscreen: bool = True
     resume_by_participant_id: bool = True
@@ -199,9 +244,22 @@ class StudySection(_Strict):
                 f"robot_colors: {len(self.policies)} distinct colors needed (one per block), "
                 f"got {self.robot_colors}"
             )
-        for c in [*self.robot_colors, self.practice.robot_color]:
+        robots = [*self.robot_colors, self.practice.robot_color]
+        for c in robots:
             if c not in self.colors:
                 raise ValueError(f"colors: no CSS color for robot color {c!r}")
+        for c in dict.fromkeys(robots):
+            for what, other in (("floor_color", self.floor_color), ("goal_color", self.goal_color)):
+                ratio = contrast_ratio(self.colors[c], other)
+                if ratio < MIN_ROBOT_CONTRAST:
+                    raise ValueError(
+                        f"colors.{c}: {self.colors[c]} has a contrast of {ratio:.2f}:1 with "
+                        f"{what} {other}; at least {MIN_ROBOT_CONTRAST:.0f}:1 is needed"
+                    )
+        markers = self.robot_markers
+        shown = [markers[c] for c in dict.fromkeys(robots)]
+        if len(set(shown)) != len(shown):
+            raise ValueError(f"markers: each robot needs its own marker, got {shown}")
         if self.practice.policy.split(":")[0] not in POLICY_NAMES:
             raise ValueError(f"practice.policy: unknown policy {self.practice.policy!r}")
         if self.completion_redirect and not self.completion_redirect.startswith(
@@ -209,6 +267,16 @@ class StudySection(_Strict):
         ):
             raise ValueError("completion_redirect: must be an http(s) URL template with {code}")
         return self
+
+    @property
+    def robot_markers(self) -> dict[str, str]:
+        """Every color's marker: the configured one, else the next unused default shape."""
+        out = dict(self.markers)
+        free = [m for m in DEFAULT_MARKERS if m not in out.values()]
+        for c in self.colors:
+            if c not in out:
+                out[c] = free.pop(0) if free else c[:1].upper()
+        return out
 
     @property
     def orders(self) -> list[tuple[str, ...]]:

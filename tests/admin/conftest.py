@@ -37,6 +37,7 @@ def make_settings(tmp_path: Path, config: Path = SHORT, **kw: Any) -> Settings:
         "admin_password": ADMIN_PASSWORD,
         "admin_token": ADMIN_TOKEN,
         "debug": True,
+        "entry_rate": "100000/minute",  # every test client is the same address
     }
     base.update(kw)
     return Settings(**base)

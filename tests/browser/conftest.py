@@ -99,6 +99,7 @@ def start_server(config: Path, workdir: Path) -> LiveServer:
         "APP_ADMIN_TOKEN": "browser-test-admin-token-91c2d",
         "APP_SECRET_KEY": "browser-test-secret-key-5b8e0c1d2f",
         "APP_DEBUG": "1",
+        "APP_ENTRY_RATE": "100000/minute",  # every test's browser comes from 127.0.0.1
     }
     log = open(log_path, "wb")  # noqa: SIM115 - lives as long as the server
     process = subprocess.Popen(

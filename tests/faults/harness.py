@@ -150,6 +150,7 @@ class LiveServer:
             APP_ADMIN_TOKEN=ADMIN_TOKEN,
             APP_SECRET_KEY="fault-test-secret-key-" + "k" * 40,
             APP_DEBUG="0",
+            APP_ENTRY_RATE="100000/minute",  # every simulated participant comes from 127.0.0.1
         )
         env.update(self.extra_env)
         return env

@@ -110,7 +110,7 @@ def make_harness(tmp_path: Path, database_url: str) -> Iterator[Callable[..., Ha
             database_url=database_url,
             study_config=path,
             debug=True,
-            **settings,
+            **{"entry_rate": "100000/minute", **settings},  # every client is one address
         )
         app = create_app(s)
         main = TestClient(app)
@@ -140,7 +140,8 @@ def prediction(
         "block": trial["block"],
         "maze_position": trial["maze_position"],
         "step": step,
-        "key": key or trial["actions"][step],
+        # The robot's move when the state has revealed it (upfront), else any arrow.
+        "key": key or (trial["actions"][step] if step < len(trial["actions"]) else "up"),
         "rt_ms": 512.25,
         "onset_ts": 1000.5,
         "key_ts": 1512.75,
@@ -169,7 +170,7 @@ def run_whole_study(c: TestClient) -> dict[str, Any]:
     assert c.post("/api/consent", json={}).status_code == 200
     state = c.get("/api/session").json()
     for trial in state["trials"]:
-        for step in range(len(trial["actions"])):
+        for step in range(trial["steps"]):
             r = c.post("/api/predictions", json=prediction(trial, step))
             assert r.status_code == 200, r.text
     n_blocks = max(t["block"] for t in state["trials"])

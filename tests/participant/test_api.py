@@ -51,7 +51,7 @@ def consented(h: Harness, pid: str | None = None) -> Any:
 def test_policy_orders_balanced_over_60_participants(make_harness: Any) -> None:
     h = make_harness(config_text(order_balance='"all"'))
     for i in range(60):
-        h.participant(f"bal-{i}")
+        consented(h, f"bal-{i}")
     with h.db() as db:
         orders = [tuple(a.policy_order) for a in db.scalars(select(Assignment))]
         indexes = Counter(a.order_index for a in db.scalars(select(Assignment)))
@@ -66,7 +66,7 @@ def test_constraints_hold_on_seven_mazes(make_harness: Any) -> None:
     h = make_harness(seven_maze_config())
     rt = h.runtime
     for i in range(12):
-        h.participant(f"c-{i}")
+        consented(h, f"c-{i}")
     with h.db() as db:
         assignments = list(db.scalars(select(Assignment)))
         trajectories = list(db.scalars(select(Trial).where(Trial.phase == "test")))
@@ -95,8 +95,11 @@ def test_trajectories_stored_before_shown_and_follow_psi(harness: Harness) -> No
     rt = harness.runtime
     c = harness.client()
     r = c.get("/", params={"participant": "traj-1"})
+    assert r.status_code == 200 and "pl_session" not in r.cookies and "pl_entry" in r.cookies
+    assert count(harness, ParticipantSession) == 0  # nothing before consent
+    r = c.post("/api/consent", json={})
     assert r.status_code == 200 and "pl_session" in r.cookies
-    # Before the client asked for anything, the whole session is in the database.
+    # Before the client asked for anything else, the whole session is in the database.
     with harness.db() as db:
         sess = db.scalars(select(ParticipantSession)).one()
         rows = list(
@@ -110,10 +113,11 @@ def test_trajectories_stored_before_shown_and_follow_psi(harness: Harness) -> No
         assert assignment is not None and assignment.seed >= 0
     assert len(rows) == 1 + 3 * len(rt.test_mazes)
     state = c.get("/api/session").json()
+    # Nothing answered yet: each trial shows its first cell and no move (reveal after prediction).
     assert [
-        (t["block"], t["maze_position"], t["maze"], t["cells"], t["actions"])
+        (t["block"], t["maze_position"], t["maze"], t["cells"], t["actions"], t["steps"])
         for t in state["trials"]
-    ] == [(t.block, t.maze_position, t.maze, t.cells, t.actions) for t in rows]
+    ] == [(t.block, t.maze_position, t.maze, t.cells[:1], [], len(t.actions)) for t in rows]
     assert "policy" not in json.dumps(state["trials"])  # blind design
     for t in rows:
         grid = rt.grids[t.maze]
@@ -138,6 +142,8 @@ def test_anonymous_and_required_participant_id(make_harness: Any) -> None:
     h = make_harness()
     c = h.client()
     assert c.get("/").status_code == 200
+    assert count(h, ParticipantSession) == 0
+    assert c.post("/api/consent", json={}).status_code == 200
     with h.db() as db:
         only = db.scalars(select(ParticipantSession)).one()
         assert only.participant.external_id.startswith("anon-")
@@ -154,6 +160,7 @@ def test_prolific_parameters_are_stored(harness: Harness) -> None:
         params={"PROLIFIC_PID": "5f1a2b3c4d5e6f7a8b9c0d1e", "STUDY_ID": "st1", "SESSION_ID": "se1"},
     )
     assert r.status_code == 200
+    assert c.post("/api/consent", json={}).status_code == 200
     with harness.db() as db:
         sess = db.scalars(select(ParticipantSession)).one()
         assert sess.participant.external_id == "5f1a2b3c4d5e6f7a8b9c0d1e"
@@ -172,12 +179,17 @@ def test_duplicate_prediction_gets_identical_ack_and_one_row(harness: Harness) -
     second = c.post("/api/predictions", json=body)
     assert first.status_code == second.status_code == 200
     assert first.content == second.content
-    assert first.json()["client_id"] == body["client_id"]
+    ack = first.json()
+    assert list(ack) == ["client_id", "received_at", "robot_action", "next_cell"]
+    assert ack["client_id"] == body["client_id"]
     assert count(harness, Prediction) == 1
     with harness.db() as db:
         row = db.scalars(select(Prediction)).one()
-        assert row.cell == trial["cells"][0] and row.robot_action == trial["actions"][0]
-        assert row.correct is True and row.rt_ms == 512.25 and row.time_origin == 1.765e12
+        traj = db.get(Trial, row.trajectory_id)
+        assert row.cell == trial["cells"][0] and row.robot_action == ack["robot_action"]
+        assert traj is not None and ack["next_cell"] == traj.cells[1]
+        assert row.correct is (body["key"] == ack["robot_action"])
+        assert row.rt_ms == 512.25 and row.time_origin == 1.765e12
     state = c.get("/api/session").json()
     assert state["trials"][1]["answered"] == [0] and state["progress"]["answered"] == 1
 
@@ -232,7 +244,7 @@ def test_questionnaire_final_and_event_idempotency(harness: Harness) -> None:
 def test_concurrent_retries_store_one_row(harness: Harness) -> None:
     c = consented(harness)
     trial = c.get("/api/session").json()["trials"][1]
-    body = prediction(trial, 1)
+    body = prediction(trial, 0)
     with ThreadPoolExecutor(8) as pool:
         responses = list(pool.map(lambda _: c.post("/api/predictions", json=body), range(16)))
     assert {r.status_code for r in responses} == {200}
@@ -246,7 +258,7 @@ def test_concurrent_retries_store_one_row(harness: Harness) -> None:
 def test_resume_same_browser_and_by_participant_id(harness: Harness) -> None:
     c = consented(harness, "resumer")
     trial = c.get("/api/session").json()["trials"][0]
-    for step in range(len(trial["actions"])):
+    for step in range(trial["steps"]):
         assert c.post("/api/predictions", json=prediction(trial, step)).status_code == 200
     before = c.get("/api/session").json()
     # reload in the same browser: same session, cookie kept
@@ -259,7 +271,7 @@ def test_resume_same_browser_and_by_participant_id(harness: Harness) -> None:
     assert "pl_session" in r.cookies
     state = other.get("/api/session").json()
     assert state["session_id"] == before["session_id"] and state["consented"] is True
-    assert state["trials"][0]["answered"] == list(range(len(trial["actions"])))
+    assert state["trials"][0]["answered"] == list(range(trial["steps"]))
     assert state["trials"] == before["trials"]
     assert c.get("/api/session").status_code == 401
     assert count(harness, ParticipantSession) == 1
@@ -270,10 +282,12 @@ def test_complete_refuses_until_everything_is_stored(make_harness: Any) -> None:
         config_text(completion_redirect='"https://app.prolific.com/submissions/complete?cc={code}"')
     )
     c = h.participant("finisher")
+    assert c.post("/api/complete", json={}).status_code == 401  # no session before consent
+    assert c.post("/api/consent", json={}).status_code == 200
     r = c.post("/api/complete", json={})
     assert r.status_code == 409
     missing = r.json()["missing"]
-    assert missing["consent"] is True and missing["final"] is True
+    assert missing["consent"] is False and missing["final"] is True
     assert missing["questionnaires"] == [1, 2, 3] and len(missing["steps"]) == 7
     state = run_whole_study(c)
     assert state["status"] == "in_progress" and state["final_done"] is True
@@ -420,7 +434,7 @@ def test_bad_prediction_is_refused_and_not_stored(
 def test_step_beyond_trajectory_and_json_nan_literals(harness: Harness) -> None:
     c = consented(harness)
     trial = c.get("/api/session").json()["trials"][1]
-    r = c.post("/api/predictions", json=prediction(trial, len(trial["actions"]), key="up"))
+    r = c.post("/api/predictions", json=prediction(trial, trial["steps"], key="up"))
     assert r.status_code == 422 and "step" in r.json()["message"]
     for literal in ("NaN", "Infinity", "-Infinity"):
         raw = json.dumps(prediction(trial, 0)).replace("512.25", literal)
@@ -508,6 +522,15 @@ def test_bad_event(harness: Harness, field: str, change: dict[str, Any]) -> None
 
 def test_prediction_before_consent_is_refused(harness: Harness) -> None:
     c = harness.participant()
+    # Before consent there is no session at all, only the entry token: nothing to write to.
+    assert c.get("/api/session").json()["trials"] == []
+    fake = {"block": 1, "maze_position": 0}
+    assert c.post("/api/predictions", json=prediction(fake, 0, key="up")).status_code == 401
+    # A session stored without consent (made by an earlier release) still refuses with 409.
+    assert c.post("/api/consent", json={}).status_code == 200
+    with harness.db() as db:
+        db.scalars(select(ParticipantSession)).one().consented_at = None
+        db.commit()
     trial = c.get("/api/session").json()["trials"][0]
     r = c.post("/api/predictions", json=prediction(trial, 0))
     assert r.status_code == 409 and "consent" in r.json()["detail"]

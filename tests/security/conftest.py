@@ -34,6 +34,7 @@ def make_settings(data_dir: Path, **overrides: Any) -> Settings:
         "admin_token": ADMIN_TOKEN,
         "secret_key": "security-test-secret-" + "s" * 40,
         "debug": False,
+        "entry_rate": "100000/minute",  # every test client is the same address
     }
     values.update(overrides)
     return Settings(**values)
@@ -56,6 +57,8 @@ def participant(app: FastAPI, external_id: str | None = None) -> TestClient:
     client = browser(app)
     response = client.get("/", params={"participant": external_id or f"sec-{uuid.uuid4().hex[:8]}"})
     assert response.status_code == 200, response.text
+    # No session before consent (the entry token only); consent creates it and its cookie.
+    assert client.post("/api/consent", json={}).status_code == 200
     assert client.cookies.get("pl_session")
     return client
 
