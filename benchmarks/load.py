@@ -154,18 +154,24 @@ async def make_participants(base_url: str, n: int, prefix: str) -> list[Particip
             async with semaphore:
                 entry = await client.get("/", params={"participant": f"{prefix}-{i}"})
                 entry.raise_for_status()
-                token = entry.cookies.get("pl_session")
+                # No session before consent: the entry token, then consent creates the session.
+                entry_token = entry.cookies.get("pl_entry")
+                assert entry_token, "no pl_entry cookie"
+                client.cookies.clear()
+                consent = await client.post(
+                    "/api/consent", json={}, cookies={"pl_entry": entry_token}
+                )
+                consent.raise_for_status()
+                token = consent.cookies.get("pl_session")
                 assert token, "no pl_session cookie"
                 cookies = {"pl_session": token}
                 client.cookies.clear()
                 state = (await client.get("/api/session", cookies=cookies)).json()
-                consent = await client.post("/api/consent", json={}, cookies=cookies)
-                consent.raise_for_status()
                 client.cookies.clear()
                 steps = [
                     (t["block"], t["maze_position"], s)
                     for t in state["trials"]
-                    for s in range(len(t["actions"]))
+                    for s in range(t.get("steps", len(t["actions"])))
                     if s not in set(t.get("answered", []))
                 ]
                 return Participant(token, steps)

@@ -5,7 +5,8 @@ server module and never touches the database; it lives in server/ only so that
     python -m server.simulate --url http://127.0.0.1:8000 --participants 20 [--observer model]
                               [--seed 0] [--concurrency 10] [--timeout 600]
 
-Each participant has its own cookie jar: GET /?participant=ID, consent, every step of every trial
+Each participant has its own cookie jar: GET /?participant=ID, consent (which creates the session),
+every step of every trial (the robot's move taken from each prediction's acknowledgement)
 (client UUIDs, retried with the same UUID on transport errors and 5xx), the questionnaire after
 each block, the final questionnaire, complete. Observers:
 
@@ -48,7 +49,7 @@ class ParticipantResult:
     session_id: str | None = None
     completion_code: str | None = None
     predictions: int = 0
-    errors: int = 0  # against the robot's actions sent by the server (every step)
+    errors: int = 0  # against the robot's moves in the acknowledgements (every step)
     ok: bool = False
     error: str | None = None
 
@@ -167,10 +168,14 @@ async def run_participant(
             block = int(trial["block"])
             block_color[block] = trial["robot_color"]
             answered = set(trial.get("answered", []))
-            for step, action in enumerate(trial["actions"]):
+            # The robot's moves arrive one at a time, in each prediction's acknowledgement
+            # (study.reveal = "after_prediction"); the state holds cells[0..k] only.
+            cells = list(trial["cells"])
+            n_steps = int(trial.get("steps", len(trial.get("actions", []))))
+            for step in range(n_steps):
                 if step in answered:
                     continue
-                key = observer.predict(trial["layout"], trial["cells"][step])
+                key = observer.predict(trial["layout"], cells[step])
                 rt = response_time(rng)
                 clock += delay
                 onset = clock
@@ -187,9 +192,13 @@ async def run_participant(
                     "time_origin": time_origin,
                     "early_presses": 0,
                 }
-                _check(await _request(client, "POST", "/api/predictions", json=body), "prediction")
+                ack = _check(
+                    await _request(client, "POST", "/api/predictions", json=body), "prediction"
+                )
+                if len(cells) == step + 1:
+                    cells.append(ack["next_cell"])
                 result.predictions += 1
-                wrong = int(key != action)
+                wrong = int(key != ack["robot_action"])
                 result.errors += wrong
                 block_errors.setdefault(block, []).append(wrong)
             if rng.random() < blur_p:

@@ -8,7 +8,7 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Query
 from fastapi.responses import StreamingResponse
 
-from server.admin import export, service
+from server.admin import export, pilot, service
 from server.admin.auth import AdminDep
 from server.clock import utcnow
 from server.deps import DbDep, ReadDbDep, RuntimeDep, ServicesDep
@@ -41,6 +41,12 @@ def analysis_json(
     rankings."""
     options = service.analysis_options(runtime, exclude_first, outlier_sd)
     return service.run_analysis(db, runtime, options)
+
+
+@router.post("/pilot-links")
+def create_pilot_link(services: ServicesDep, principal: AdminDep) -> dict[str, str]:
+    """A new pilot link (signed, expires after APP_PILOT_LINK_DAYS): its session is marked pilot."""
+    return pilot.create_pilot_link(services)
 
 
 @router.post("/participants/withdraw")

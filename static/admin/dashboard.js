@@ -55,6 +55,30 @@ async function poll() {
     // Offline or restarting server: keep the last table and try again at the next tick.
   }
   setTimeout(poll, POLL_MS);
+
+// "Create pilot link": POST with the page's CSRF token, show the full link to copy.
+const pilotButton = document.getElementById("pilot-create");
+if (pilotButton) {
+  pilotButton.addEventListener("click", async () => {
+    const out = document.getElementById("pilot-link");
+    out.textContent = "…";
+    try {
+      const resp = await fetch("/api/admin/pilot-links", {
+        method: "POST",
+        credentials: "same-origin",
+        headers: { "X-CSRF-Token": pilotButton.dataset.csrf, Accept: "application/json" },
+      });
+      if (!resp.ok) throw new Error(`HTTP ${resp.status}`);
+      const { url } = await resp.json();
+      const link = document.createElement("a");
+      link.href = url;
+      link.textContent = new URL(url, window.location.origin).href;
+      out.replaceChildren(link);
+    } catch (err) {
+      out.textContent = `Could not create a pilot link (${err.message}).`;
+    }
+  });
+}
 }
 
 setTimeout(poll, POLL_MS);

@@ -68,6 +68,7 @@ def test_every_admin_route_refuses_anonymous_and_participant(
     assert PUBLIC_ROUTES <= set(routes), "the exempt login routes must exist"
     participant = new_client(admin_app)
     assert participant.get("/", params={"participant": "walker"}).status_code == 200
+    assert participant.post("/api/consent", json={}).status_code == 200  # creates the session
     assert participant.cookies.get("pl_session")
     wrong_bearer = {"Authorization": "Bearer not-the-token"}
     checked = 0
@@ -192,6 +193,7 @@ def test_csrf_required_on_state_changes(client: TestClient, admin_app: FastAPI) 
     csrf = login(client)
     p = new_client(admin_app)
     p.get("/", params={"participant": "victim"})
+    p.post("/api/consent", json={})
     form = {"target_kind": "participant_id", "target_id": "victim"}
     assert (
         client.post("/admin/participants/withdraw", data=form, follow_redirects=False).status_code

@@ -58,6 +58,7 @@ def populated(client, admin_app: FastAPI) -> FastAPI:  # noqa: ANN001
     assert report.completed == 3, report.as_dict()
     evil = new_client(admin_app)
     assert evil.get("/", params={"participant": "-2+3@evil"}).status_code == 200
+    assert evil.post("/api/consent", json={}).status_code == 200
     return admin_app
 
 
@@ -143,6 +144,7 @@ def test_withdraw_and_delete_by_prolific_id(client, populated: FastAPI) -> None:
         ).status_code
         == 200
     )
+    assert c.post("/api/consent", json={}).status_code == 200  # the session exists from here
     r = client.post(
         "/api/admin/participants/withdraw", json={"prolific_pid": "prolific-abc"}, headers=BEARER
     )

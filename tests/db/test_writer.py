@@ -99,7 +99,7 @@ def test_one_failing_operation_leaves_the_rest_of_its_batch(
         first,
         prediction(trial, 1),
         {**first, "client_id": new_id()},  # same (trajectory, step): 409, kept
-        prediction(trial, len(trial["actions"]), key="up"),  # outside the trajectory: 422
+        prediction(trial, trial["steps"], key="up"),  # outside the trajectory: 422
         prediction(trial, 2),
     ]
     commits = count_commits(harness)
@@ -155,8 +155,9 @@ def test_concurrent_duplicates_store_one_row_and_identical_acks(
     harness: Harness, writer: Writer, grouped: list[int], warm: bool
 ) -> None:
     c, token, trials = participant(harness)
-    body = prediction(trials[1], 2)
-    others = [prediction(trials[1], step) for step in (0, 1)]
+    # Steps in order (the insert stores step k only after step k-1): the copies come first.
+    body = prediction(trials[1], 0)
+    others = [prediction(trials[1], step) for step in (1, 2)]
     results = submit_all(harness, writer, token, [body] * 12 + others, warm=warm)[:12]
     # grouped: the first copy and the two others stored together, the 11 other copies refused
     # there and answered by the full path

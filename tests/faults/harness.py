@@ -256,7 +256,7 @@ def pending_steps(participant: Participant) -> list[tuple[dict[str, Any], int]]:
     todo = []
     for trial in participant.trials:
         answered = set(trial.get("answered", []))
-        n_steps = len(trial["actions"])
+        n_steps = trial["steps"]
         todo += [(trial, s) for s in range(n_steps) if s not in answered]
     return todo
 
@@ -303,12 +303,17 @@ async def join(client: httpx.AsyncClient, external_id: str, *, deadline: float) 
     participant = Participant(external_id)
 
     await with_retries(lambda: _enter(client, participant), deadline=deadline)
-    await refresh(client, participant, deadline=deadline)
+    # Consent creates the session (one, however often it is retried) and sets its cookie.
     consent = await with_retries(
         lambda: call(client, "POST", "/api/consent", cookies=participant.cookies, json={}),
         deadline=deadline,
     )
     assert consent.status_code == 200, consent.text
+    token = consent.cookies.get("pl_session")
+    assert token, "no pl_session cookie at consent"
+    participant.cookies = httpx.Cookies()
+    participant.cookies.set("pl_session", token)
+    await refresh(client, participant, deadline=deadline)
     return participant
 
 
@@ -319,10 +324,10 @@ async def _enter(client: httpx.AsyncClient, participant: Participant) -> httpx.R
         raise Unavailable(str(exc)) from exc
     if response.status_code != 200:
         raise Unavailable(f"entry {response.status_code}")
-    token = response.cookies.get("pl_session")
-    assert token, "no pl_session cookie at entry"
+    token = response.cookies.get("pl_entry")
+    assert token, "no pl_entry cookie at entry"
     participant.cookies = httpx.Cookies()
-    participant.cookies.set("pl_session", token)
+    participant.cookies.set("pl_entry", token)
     return response
 
 

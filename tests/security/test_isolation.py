@@ -103,7 +103,7 @@ def attacks(victim: Person, attacker: Person) -> list[tuple[str, str, Any, dict[
         fresh = {**copy.deepcopy(body), "client_id": str(uuid.uuid4())}
         out.append(("POST", path, fresh, sid))  # same natural key, new id
     for trial in victim.state["trials"]:
-        for step in range(min(2, len(trial["actions"]))):
+        for step in range(min(2, trial["steps"])):
             out.append(("POST", "/api/predictions", prediction_body(trial, step), sid))
     colors = victim.state["protocol"].get("robot_colors") or list(
         victim.state["protocol"]["colors"]

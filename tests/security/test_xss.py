@@ -52,7 +52,7 @@ def prediction(trial: dict[str, Any], step: int) -> dict[str, Any]:
         "block": trial["block"],
         "maze_position": trial["maze_position"],
         "step": step,
-        "key": trial["actions"][step],
+        "key": "up",
         "rt_ms": 400.0 + step,
         "onset_ts": 1000.0,
         "key_ts": 1400.0 + step,
@@ -65,7 +65,7 @@ def finish(client: httpx.Client, texts: list[str]) -> None:
     """Every step, questionnaire and the final questionnaire, with payloads in the free text."""
     state = client.get("/api/session").json()
     for trial in state["trials"]:
-        for step in range(len(trial["actions"])):
+        for step in range(trial["steps"]):
             r = client.post("/api/predictions", json=prediction(trial, step))
             assert r.status_code == 200, r.text
     for block in sorted({t["block"] for t in state["trials"] if t["block"] > 0}):

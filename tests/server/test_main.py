@@ -67,7 +67,12 @@ def test_two_workers_serve_the_study(tmp_path: Path) -> None:
                 assert time.monotonic() < deadline, "server did not start"
                 time.sleep(0.5)
         assert r.status_code == 200
-        assert "pl_session" in r.cookies
+        # No session before consent: the entry token; consent (on either worker) creates it.
+        assert "pl_entry" in r.cookies and "pl_session" not in r.cookies
+        c = httpx.post(
+            f"http://127.0.0.1:{port}/api/consent", json={}, cookies=r.cookies, timeout=30
+        )
+        assert c.status_code == 200 and "pl_session" in c.cookies
     finally:
         os.killpg(proc.pid, signal.SIGTERM)
         proc.wait(timeout=60)

@@ -101,6 +101,7 @@ def test_changed_config_with_participants_needs_a_new_version(
     settings = _settings(tmp_path, config_text(), database_url=database_url)
     with TestClient(create_app(settings)) as c:
         assert c.get("/", params={"participant": "v1-person"}).status_code == 200
+        assert c.post("/api/consent", json={}).status_code == 200
         runtime = c.app.state.services.runtime  # type: ignore[attr-defined]
         assert runtime.config_id == "short-v1" and len(runtime.content_hash) == 64
     # the same file again: the same studies row
