@@ -85,9 +85,10 @@ def test_chunked_upload_over_the_limit_on_real_uvicorn(live: harness.LiveServer)
     import httpx
 
     entry = httpx.get(live.url + "/", params={"participant": "chunked-1"})
-    cookie = entry.cookies["pl_session"]
+    consent = httpx.post(live.url + "/api/consent", json={}, cookies=entry.cookies)
+    assert consent.status_code == 200  # consent creates the session and its cookie
+    cookie = consent.cookies["pl_session"]
     jar = {"pl_session": cookie}
-    assert httpx.post(live.url + "/api/consent", json={}, cookies=jar).status_code == 200
     state = httpx.get(live.url + "/api/session", cookies=jar).json()
     trial = state["trials"][0]
     big = json.dumps(oversized_prediction(trial, 0)).encode()
