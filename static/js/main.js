@@ -1,13 +1,18 @@
-// Boot: read the server's state, rebuild the flow, resume at the exact step, wire the outbox to the
-// "saving…" mark and the page events (blur/focus, visibility, fullscreen, reload) to the outbox.
+// Boot: read the server's state; before consent, the device check and the consent page (no
+// session exists until the participant agrees); then rebuild the flow, resume at the exact step,
+// wire the outbox to the "saving…" mark and the page events (blur/focus, visibility, fullscreen,
+// reload) to the outbox. Every text shown comes from the study config (protocol).
 
 import { Outbox, getJson, newClientId, postJson } from "./net.js";
-import { setProgress, setSaving } from "./render.js";
+import { passDeviceCheck } from "./device.js";
+import { setProgress, setProgressText, setSaving } from "./render.js";
 import { mazeTrial } from "./task.js";
 import {
   blockIntroScreen,
   completionScreen,
   consentScreen,
+  declinedScreen,
+  deviceScreen,
   errorScreen,
   finalScreen,
   infoScreen,
@@ -16,17 +21,14 @@ import {
 } from "./screens.js";
 
 const REDIRECT_AFTER_MS = 5000;
-const DEFAULT_ITEMS = [
-  { name: "anticipation", text: "This robot was easy to anticipate." },
-  { name: "logic", text: "Its decisions seemed generally logical." },
-  { name: "surprise", text: "Some of its decisions surprised me." },
-];
-const DEFAULT_LABELS = ["strongly disagree", "disagree", "somewhat disagree", "neutral", "somewhat agree", "agree", "strongly agree"];
+const LATE_AFTER_MS = 1000;
 
 const app = document.getElementById("app");
 const progressBar = document.querySelector("[data-testid=progress]");
+const progressLabel = document.querySelector("[data-testid=progress-label]");
 const savingMark = document.querySelector("[data-testid=saving]");
 const fullscreenButton = document.querySelector("[data-testid=fullscreen]");
+const pilotBar = document.querySelector("[data-testid=pilot-bar]");
 
 let outbox = null;
 let where = { block: null, maze_position: null, step: null }; // for page events
@@ -93,6 +95,30 @@ function colorCss(protocol, name) {
   return (protocol.colors && protocol.colors[name]) || name;
 }
 
+function markerOf(protocol, name) {
+  return (protocol.markers && protocol.markers[name]) || "";
+}
+
+// The pilot bar (pilot sessions only): skip the rest of this maze, or of this block.
+let skip = null; // {what: "maze" | "block", block}
+let currentRun = null;
+let currentBlock = null;
+
+function setUpPilotBar(state) {
+  if (!state.pilot || !pilotBar) return;
+  pilotBar.hidden = false;
+  pilotBar.querySelector("[data-testid=pilot-skip-maze]").addEventListener("click", () => {
+    if (!currentRun) return;
+    skip = { what: "maze", block: currentBlock };
+    currentRun.abort();
+  });
+  pilotBar.querySelector("[data-testid=pilot-skip-block]").addEventListener("click", () => {
+    if (currentBlock === null) return;
+    skip = { what: "block", block: currentBlock };
+    if (currentRun) currentRun.abort();
+  });
+}
+
 // The study as a list of steps, each knowing whether the server (or the local outbox) has it.
 function buildFlow(state) {
   const { protocol, trials } = state;
@@ -129,7 +155,7 @@ function buildFlow(state) {
 
   for (const step of steps) {
     if (step.kind === "trial") {
-      step.done = step.answered.size >= step.trial.actions.length;
+      step.done = step.answered.size >= step.trial.steps;
       step.started = step.answered.size > 0;
     } else if (step.kind !== "info" && step.kind !== "block-intro") {
       step.started = step.done;
@@ -143,21 +169,64 @@ function buildFlow(state) {
     else if (step.kind !== "consent") laterStarted = laterStarted || step.started;
   }
   const colors = blocks.map((b) => test.find((t) => t.block === b).robot_color);
-  const total = trials.reduce((sum, t) => sum + t.actions.length, 0);
-  const answered = steps.filter((s) => s.kind === "trial").reduce((sum, s) => sum + Math.min(s.answered.size, s.trial.actions.length), 0);
-  return { steps, colors, total, answered };
+  // Progress counts mazes, questionnaires and the final questionnaire as units (a maze by its
+  // share of answered steps), so a questionnaire moves the bar too.
+  const units = steps.filter((s) => ["trial", "questionnaire", "final"].includes(s.kind));
+  const mazesPerBlock = blocks.length ? test.filter((t) => t.block === blocks[0]).length : 0;
+  return { steps, colors, units, blocks: blocks.length, mazesPerBlock };
 }
 
 function firstUnanswered(trial, answered) {
-  for (let step = 0; step < trial.actions.length; step += 1) if (!answered.has(step)) return step;
-  return trial.actions.length;
+  for (let step = 0; step < trial.steps; step += 1) if (!answered.has(step)) return step;
+  return trial.steps;
+}
+
+function progressFraction(flow) {
+  let done = 0;
+  for (const unit of flow.units) {
+    if (unit.kind === "trial") done += Math.min(unit.answered.size, unit.trial.steps) / Math.max(1, unit.trial.steps);
+    else if (unit.done) done += 1;
+  }
+  return flow.units.length ? done / flow.units.length : 0;
+}
+
+// "Robot 2 of 3 · maze 4 of 7", "Robot 2 of 3 · questions", "Practice", "About you".
+function whereText(flow, step) {
+  if (!step) return "";
+  if (step.kind === "trial" && step.trial.phase === "practice") return "Practice";
+  if (step.kind === "trial") return `Robot ${step.trial.block} of ${flow.blocks} · maze ${step.trial.maze_position + 1} of ${flow.mazesPerBlock}`;
+  if (step.kind === "block-intro") return `Robot ${step.block} of ${flow.blocks}`;
+  if (step.kind === "questionnaire") return `Robot ${step.block} of ${flow.blocks} · questions`;
+  if (step.kind === "final") return "Last questions";
+  return "";
+}
+
+// The robot's move at `step` of `trial`: in the state (upfront, or already answered), else from
+// the acknowledgement of the prediction (this page's, or one still queued from before a reload).
+function revealer(protocol, trial) {
+  return (step, clientId) => {
+    if (protocol.reveal === "upfront" || step < trial.actions.length) {
+      return Promise.resolve({ robot_action: trial.actions[step], next_cell: trial.cells[step + 1] });
+    }
+    let id = clientId;
+    if (!id) {
+      const queued = outbox.pendingBodies("/api/predictions").find(
+        (b) => b.block === trial.block && b.maze_position === trial.maze_position && b.step === step,
+      );
+      if (!queued) return Promise.reject(new Error(`no move known for step ${step}`));
+      id = queued.client_id;
+    }
+    return outbox.acked(id);
+  };
 }
 
 async function runFlow(state) {
   const { protocol } = state;
   const flow = buildFlow(state);
-  let answeredCount = flow.answered;
-  const updateProgress = () => setProgress(progressBar, flow.total ? answeredCount / flow.total : 0);
+  const updateProgress = (step) => {
+    setProgress(progressBar, progressFraction(flow));
+    if (step !== undefined) setProgressText(progressLabel, whereText(flow, step));
+  };
   updateProgress();
   const startIndex = flow.steps.findIndex((s) => !s.done);
   // One "reload" event per page load that comes back into a study already under way (a reload,
@@ -179,19 +248,21 @@ async function runFlow(state) {
   for (let i = Math.max(0, startIndex); i < flow.steps.length; i += 1) {
     const step = flow.steps[i];
     if (step.done) continue;
+    if (skip && skip.what === "block" && step.kind === "trial" && step.trial.block === skip.block) continue;
+    if (skip && step.kind !== "trial") skip = null;
     where = { block: null, maze_position: null, step: null };
+    currentBlock = step.block ?? (step.kind === "trial" ? step.trial.block : null);
+    updateProgress(step);
     if (step.kind === "consent") {
-      await consentScreen(app, { html: protocol.consent_html });
-      waitingScreen(app, { text: "One moment…" });
-      const result = await postWithRetry("/api/consent", {});
-      if (!result.ok) throw new Error(`consent refused (${result.status})`);
+      // Consent was given on this page before the session existed (boot); nothing to ask.
     } else if (step.kind === "info") {
       await infoScreen(app, { name: step.name, html: step.html });
     } else if (step.kind === "block-intro") {
       await blockIntroScreen(app, {
-        html: protocol.block_intro_html,
+        html: step.block === 1 ? protocol.first_block_intro_html : protocol.block_intro_html,
         colorName: step.color,
         colorCss: colorCss(protocol, step.color),
+        marker: markerOf(protocol, step.color),
         block: step.block,
         blocks: step.blocks,
       });
@@ -202,13 +273,22 @@ async function runFlow(state) {
         trial,
         start_step: firstUnanswered(trial, step.answered),
         robot_color: colorCss(protocol, trial.robot_color),
-        move_delay_ms: protocol.move_delay_ms ?? 300,
-        end_delay_ms: protocol.move_delay_ms ?? 300,
+        robot_marker: markerOf(protocol, trial.robot_color),
+        floor_color: protocol.floor_color,
+        goal_color: protocol.goal_color,
+        move_delay_ms: protocol.move_delay_ms,
+        end_delay_ms: protocol.move_delay_ms,
+        late_after_ms: LATE_AFTER_MS,
+        key_feedback: Boolean(protocol.key_feedback),
+        key_feedback_ms: protocol.key_feedback_ms,
         feedback: Boolean(protocol.feedback),
+        reveal: revealer(protocol, trial),
         on_response(record) {
-          outbox.enqueue("/api/predictions", { client_id: newClientId(), ...record });
-          answeredCount += 1;
+          const clientId = newClientId();
+          outbox.enqueue("/api/predictions", { client_id: clientId, ...record });
+          step.answered.add(record.step);
           updateProgress();
+          return clientId;
         },
         on_early_press(press) {
           logEvent("early_press", `key ${press.key} at ${press.key_ts.toFixed(3)} ms`, {
@@ -218,28 +298,52 @@ async function runFlow(state) {
           });
         },
       });
-      await run.finished;
+      currentRun = run;
+      const result = await run.finished;
+      currentRun = null;
+      if (result.refused) {
+        // The server refused a prediction for good (e.g. another tab answered this step): its
+        // state is the truth; rebuild from it.
+        await outbox.drained();
+        return runFlow(await getJson("/api/session"));
+      }
     } else if (step.kind === "questionnaire") {
       where = { block: step.block, maze_position: null, step: null };
       const answers = await questionnaireScreen(app, {
-        items: protocol.items ?? DEFAULT_ITEMS,
-        labels: protocol.likert_labels ?? DEFAULT_LABELS,
+        items: protocol.items,
+        labels: protocol.likert_labels,
+        introHtml: protocol.questionnaire_intro_html,
         colorName: step.color,
         colorCss: colorCss(protocol, step.color),
+        marker: markerOf(protocol, step.color),
       });
       outbox.enqueue("/api/questionnaire", { client_id: newClientId(), block: step.block, ...answers });
+      step.done = true;
     } else if (step.kind === "final") {
-      const answers = await finalScreen(app, { genders: protocol.genders ?? [], colors: flow.colors });
+      const answers = await finalScreen(app, {
+        genders: protocol.genders,
+        colors: flow.colors,
+        markers: protocol.markers ?? {},
+        introHtml: protocol.final_intro_html,
+        ageMin: protocol.age_min,
+        ageMax: protocol.age_max,
+        selfDescribeValue: protocol.self_describe_value,
+        rankAnticipationPrompt: protocol.rank_anticipation_prompt,
+        rankLogicPrompt: protocol.rank_logic_prompt,
+      });
       outbox.enqueue("/api/final", { client_id: newClientId(), ...answers });
+      step.done = true;
     }
+    updateProgress();
   }
-  return finish();
+  currentBlock = null;
+  return finish(protocol);
 }
 
 let completionAttempts = 0;
 const MAX_COMPLETION_ATTEMPTS = 3;
 
-async function finish() {
+async function finish(protocol) {
   where = { block: null, maze_position: null, step: null };
   completionAttempts += 1;
   if (outbox.pending > 0) waitingScreen(app, { text: "Saving your answers… please keep this page open." });
@@ -249,7 +353,7 @@ async function finish() {
   if (result.status === 409) {
     // Something is missing on the server (e.g. a refused answer): rebuild from its state.
     const state = await getJson("/api/session");
-    if (state.status === "completed") return showCompletion(state.completion_code, state.redirect_url);
+    if (state.status === "completed") return showCompletion(protocol, state.completion_code, state.redirect_url);
     if (completionAttempts >= MAX_COMPLETION_ATTEMPTS) {
       // The server keeps refusing although nothing is left to ask: do not loop, say so.
       console.error("completion refused", result.data);
@@ -259,14 +363,36 @@ async function finish() {
     return runFlow(state);
   }
   if (!result.ok) throw new Error(`completion refused (${result.status})`);
-  return showCompletion(result.data.completion_code, result.data.redirect_url);
+  return showCompletion(protocol, result.data.completion_code, result.data.redirect_url);
 }
 
-function showCompletion(code, redirectUrl) {
+function showCompletion(protocol, code, redirectUrl) {
   setProgress(progressBar, 1);
+  setProgressText(progressLabel, "");
   const safeRedirect = redirectUrl && /^https?:\/\//i.test(redirectUrl) ? redirectUrl : null;
-  completionScreen(app, { code, redirectUrl: safeRedirect });
+  completionScreen(app, { html: protocol.completion_html, code, redirectUrl: safeRedirect });
   if (safeRedirect) setTimeout(() => window.location.assign(safeRedirect), REDIRECT_AFTER_MS);
+}
+
+// Before consent there is no session: the device check, then the consent page; "agree" creates
+// the session (POST /api/consent), "decline" ends here with nothing stored.
+async function enter(state) {
+  const { protocol } = state;
+  await passDeviceCheck(protocol.device, (problems) => deviceScreen(app, { problems }));
+  const choice = await consentScreen(app, {
+    html: protocol.consent_html,
+    contactHtml: protocol.consent_contact_html,
+    ethicsHtml: protocol.consent_ethics_html,
+    withdrawHtml: protocol.consent_withdraw_html,
+  });
+  if (choice === "decline") {
+    declinedScreen(app, { html: protocol.declined_html });
+    return null;
+  }
+  waitingScreen(app, { text: "One moment…" });
+  const result = await postWithRetry("/api/consent", {});
+  if (!result.ok) throw new Error(`consent refused (${result.status})`);
+  return getJson("/api/session");
 }
 
 async function boot() {
@@ -282,13 +408,24 @@ async function boot() {
     return;
   }
   if (state.protocol && state.protocol.title) document.title = state.protocol.title;
+  try {
+    if (state.status === "not_started") {
+      state = await enter(state);
+      if (!state) return;
+    }
+  } catch (error) {
+    console.error(error);
+    errorScreen(app, { text: "The study could not be started. Please check your connection and reload the page." });
+    return;
+  }
   outbox = new Outbox(state.session_id);
   outbox.onChange(({ pending }) => setSaving(savingMark, pending));
   // Exposed for diagnostics and the browser tests (read-only use).
   window.__study = { outbox };
   watchPage(state.protocol);
+  setUpPilotBar(state);
   if (state.status === "completed") {
-    showCompletion(state.completion_code, state.redirect_url);
+    showCompletion(state.protocol, state.completion_code, state.redirect_url);
     return;
   }
   if (state.status === "withdrawn") {

@@ -13,7 +13,13 @@ const REQUEST_TIMEOUT_MS = 15000;
 const FINAL_REFUSALS = new Set([400, 409, 413, 422]);
 
 export function newClientId() {
-  return crypto.randomUUID();
+  if (typeof crypto.randomUUID === "function") return crypto.randomUUID();
+  // RFC 4122 version 4 from getRandomValues (browsers without randomUUID, or plain http).
+  const b = crypto.getRandomValues(new Uint8Array(16));
+  b[6] = (b[6] & 0x0f) | 0x40;
+  b[8] = (b[8] & 0x3f) | 0x80;
+  const hex = [...b].map((x) => x.toString(16).padStart(2, "0")).join("");
+  return `${hex.slice(0, 8)}-${hex.slice(8, 12)}-${hex.slice(12, 16)}-${hex.slice(16, 20)}-${hex.slice(20)}`;
 }
 
 export async function getJson(url) {
@@ -69,6 +75,28 @@ export class Outbox {
     this.refused = []; // {item, status, data}: dropped after a final refusal, kept for inspection
     this.stopped = false;
     this.acknowledged = 0;
+    this.ackWaiters = new Map(); // client_id -> [{resolve, reject}]
+  }
+
+  // Resolves with the server's acknowledgement of the queued item `clientId` (for a prediction,
+  // it carries the robot's move); rejects if the server refuses it for good. Works for items
+  // loaded back from localStorage after a reload too.
+  acked(clientId) {
+    return new Promise((resolve, reject) => {
+      const list = this.ackWaiters.get(clientId) ?? [];
+      list.push({ resolve, reject });
+      this.ackWaiters.set(clientId, list);
+    });
+  }
+
+  #settle(item, ok, data) {
+    const list = this.ackWaiters.get(item.body.client_id);
+    if (!list) return;
+    this.ackWaiters.delete(item.body.client_id);
+    for (const waiter of list) {
+      if (ok) waiter.resolve(data);
+      else waiter.reject(Object.assign(new Error("refused"), { data }));
+    }
   }
 
   get pending() {
@@ -136,6 +164,7 @@ export class Outbox {
           this.failures = 0;
           this.acknowledged += 1;
           this.#drop(item);
+          this.#settle(item, true, result.data);
           continue;
         }
         if (FINAL_REFUSALS.has(result.status)) {
@@ -143,6 +172,7 @@ export class Outbox {
           this.refused.push({ item, status: result.status, data: result.data });
           this.failures = 0;
           this.#drop(item);
+          this.#settle(item, false, { status: result.status, data: result.data });
           continue;
         }
         if (result.status === 403) {

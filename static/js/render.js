@@ -41,8 +41,10 @@ export function element(tag, { className, text, testid, attrs } = {}, children =
   return el;
 }
 
+const ARROW_GLYPHS = { up: "↑", down: "↓", left: "←", right: "→" };
+
 // Builds the maze of one trial inside root; returns the handle the task uses to change it.
-export function drawMaze(root, { layout, robotColor, phase, block, maze, mazePosition }) {
+export function drawMaze(root, { layout, robotColor, robotMarker, floorColor, goalColor, phase, block, maze, mazePosition }) {
   clear(root);
   const height = layout.length;
   const width = Math.max(...layout.map((row) => row.length));
@@ -57,6 +59,8 @@ export function drawMaze(root, { layout, robotColor, phase, block, maze, mazePos
   grid.style.setProperty("--maze-columns", String(width));
   grid.style.setProperty("--maze-rows", String(height));
   grid.style.setProperty("--robot-color", robotColor);
+  if (floorColor) grid.style.setProperty("--floor", floorColor);
+  if (goalColor) grid.style.setProperty("--goal", goalColor);
 
   const cells = new Map();
   layout.forEach((row, rowIndex) => {
@@ -70,9 +74,21 @@ export function drawMaze(root, { layout, robotColor, phase, block, maze, mazePos
       grid.appendChild(cell);
     }
   });
-  const robot = element("div", { className: "robot", testid: "robot", attrs: { "aria-hidden": "true" } });
-  root.appendChild(grid);
+  const robot = element("div", { className: "robot", testid: "robot", text: robotMarker || "", attrs: { "aria-hidden": "true" } });
+  // Reserved places (their size never changes, so nothing moves during a maze): the chosen arrow
+  // for a moment after each press, and the calm note while a move is late.
+  const keyEcho = element("span", { className: "key-echo", testid: "key-echo", attrs: { "aria-hidden": "true" } });
+  const late = element("p", {
+    className: "late-note",
+    testid: "late",
+    text: "Waiting for the connection… your answer is kept, and the task goes on by itself.",
+    attrs: { role: "status" },
+  });
+  late.classList.add("is-hidden");
+  const stage = element("div", { className: "maze-stage" }, [grid, keyEcho]);
+  root.appendChild(stage);
   root.appendChild(mazeCaption(layout));
+  root.appendChild(late);
 
   return {
     element: grid,
@@ -87,6 +103,16 @@ export function drawMaze(root, { layout, robotColor, phase, block, maze, mazePos
     setAwaiting(awaiting) {
       if (awaiting) grid.dataset.awaiting = "true";
       else delete grid.dataset.awaiting;
+    },
+    setLate(isLate) {
+      late.classList.toggle("is-hidden", !isLate);
+      if (isLate) grid.dataset.late = "true";
+      else delete grid.dataset.late;
+    },
+    showKey(key) {
+      keyEcho.textContent = key ? ARROW_GLYPHS[key] : "";
+      if (key) keyEcho.dataset.key = key;
+      else delete keyEcho.dataset.key;
     },
     setFeedback(kind) {
       grid.classList.remove("feedback-correct", "feedback-wrong");
@@ -116,6 +142,11 @@ export function setProgress(bar, fraction) {
   if (fill) fill.style.width = `${percent}%`;
 }
 
+// visibility, not display: the mark keeps its place, so the header never reflows.
 export function setSaving(mark, pending) {
-  mark.hidden = pending === 0;
+  mark.classList.toggle("is-hidden", pending === 0);
+}
+
+export function setProgressText(label, text) {
+  label.textContent = text;
 }

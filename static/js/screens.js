@@ -46,32 +46,66 @@ export async function infoScreen(root, { name, html, heading, note }) {
   await waitForContinue(button);
 }
 
-export function consentScreen(root, { html }) {
+// Resolves "agree" or "decline". The agree button has focus, so Enter agrees.
+export function consentScreen(root, { html, contactHtml, ethicsHtml, withdrawHtml }) {
   const accept = element("button", {
     className: "primary",
     text: "I agree to take part",
     testid: "consent-accept",
     attrs: { type: "button" },
   });
+  const decline = element("button", {
+    className: "secondary",
+    text: "No, I do not agree",
+    testid: "consent-decline",
+    attrs: { type: "button" },
+  });
+  const part = (className, content) => (content ? setTrustedHtml(element("div", { className: `trusted ${className}` }), content) : null);
   screen(root, "consent", [
     setTrustedHtml(element("div", { className: "trusted" }), html),
-    element("p", { className: "actions" }, [accept]),
+    part("consent-contact", contactHtml),
+    part("consent-ethics", ethicsHtml),
+    part("consent-withdraw", withdrawHtml),
+    element("p", { className: "actions" }, [accept, element("span", { text: " " }), decline]),
   ]);
-  return new Promise((resolve) => accept.addEventListener("click", () => resolve(), { once: true }));
+  accept.focus();
+  return new Promise((resolve) => {
+    accept.addEventListener("click", () => resolve("agree"), { once: true });
+    decline.addEventListener("click", () => resolve("decline"), { once: true });
+  });
 }
 
-export function blockIntroScreen(root, { html, colorName, colorCss, block, blocks }) {
-  const filled = (html ?? "").split("{color}").join(escapeText(colorName));
-  const swatch = element("span", { className: "swatch", attrs: { "aria-hidden": "true" } });
+export function declinedScreen(root, { html }) {
+  screen(root, "declined", [setTrustedHtml(element("div", { className: "trusted", testid: "declined" }), html)]);
+}
+
+// The device check before consent: what is missing, updated live (the window's size).
+export function deviceScreen(root, { problems }) {
+  const list = element("ul", { className: "device-problems", testid: "device-problems" });
+  for (const problem of problems) list.appendChild(element("li", { text: problem.text, attrs: { "data-problem": problem.kind } }));
+  screen(root, "device", [
+    element("h1", { text: "Before you start" }),
+    element("p", { text: "This study needs a computer with a keyboard and a large enough window:" }),
+    list,
+  ]);
+}
+
+// "{color}" and "{marker}" in a researcher's text, filled in (escaped) for one robot.
+export function fillRobot(html, colorName, marker) {
+  return (html ?? "").split("{color}").join(escapeText(colorName)).split("{marker}").join(escapeText(marker ?? ""));
+}
+
+function robotBadge(colorCss, marker) {
+  const swatch = element("span", { className: "swatch", text: marker ?? "", attrs: { "aria-hidden": "true" } });
   swatch.style.setProperty("--robot-color", colorCss);
+  return swatch;
+}
+
+export function blockIntroScreen(root, { html, colorName, colorCss, marker, block, blocks }) {
   const button = continueButton();
   screen(root, "block-intro", [
-    element("h1", { text: `Part ${block} of ${blocks}` }),
-    element("p", { className: "robot-intro" }, [
-      swatch,
-      element("span", { text: ` This robot is ${colorName}. Its behaviour is not the same as the previous robots'.` }),
-    ]),
-    setTrustedHtml(element("div", { className: "trusted" }), filled),
+    element("h1", {}, [robotBadge(colorCss, marker), element("span", { text: ` Robot ${block} of ${blocks}` })]),
+    setTrustedHtml(element("div", { className: "trusted" }), fillRobot(html, colorName, marker)),
     element("p", { className: "actions" }, [button, element("span", { className: "hint", text: " or press Enter" })]),
   ]);
   button.focus();
@@ -101,17 +135,41 @@ function likertItem(item, labels) {
   return fieldset;
 }
 
-export function questionnaireScreen(root, { items, labels, colorName, colorCss }) {
+// Marks the fields with a problem and brings the first into view (a screen may be taller than
+// a small window); the message is announced through role=alert.
+function showProblems(error, fields, text) {
+  for (const el of error.form.querySelectorAll("[aria-invalid]")) el.removeAttribute("aria-invalid");
+  for (const field of fields) field.setAttribute("aria-invalid", "true");
+  error.textContent = text;
+  error.hidden = false;
+  const first = fields[0] ?? error;
+  first.scrollIntoView({ block: "center" });
+  const focusable = first.matches("input, select, textarea") ? first : first.querySelector("input, select, textarea");
+  if (focusable) focusable.focus({ preventScroll: true });
+}
+
+// The screen's heading takes focus (not tabbable), so the first Tab goes into the form.
+function focusStart(section) {
+  const start = section.querySelector("h1, .trusted") ?? section;
+  start.setAttribute("tabindex", "-1");
+  start.focus({ preventScroll: true });
+}
+
+export function questionnaireScreen(root, { items, labels, introHtml, colorName, colorCss, marker }) {
   const form = element("form", { className: "questionnaire", attrs: { novalidate: "" } });
-  const swatch = element("span", { className: "swatch", attrs: { "aria-hidden": "true" } });
-  swatch.style.setProperty("--robot-color", colorCss);
-  form.appendChild(element("p", { className: "robot-intro" }, [swatch, element("span", { text: ` About the ${colorName} robot:` })]));
+  form.appendChild(
+    element("div", { className: "robot-intro" }, [
+      robotBadge(colorCss, marker),
+      setTrustedHtml(element("div", { className: "trusted" }), fillRobot(introHtml, colorName, marker)),
+    ]),
+  );
   for (const item of items) form.appendChild(likertItem(item, labels));
   const error = element("p", { className: "error", testid: "form-error", attrs: { role: "alert" } });
   error.hidden = true;
   form.appendChild(error);
   form.appendChild(element("button", { className: "primary", text: "Submit", testid: "submit", attrs: { type: "submit" } }));
-  screen(root, "questionnaire", [element("h1", { text: "Your impressions" }), form]);
+  const section = screen(root, "questionnaire", [form]);
+  focusStart(section);
 
   return new Promise((resolve) => {
     form.addEventListener("submit", (event) => {
@@ -121,11 +179,10 @@ export function questionnaireScreen(root, { items, labels, colorName, colorCss }
       for (const item of items) {
         const checked = form.querySelector(`input[name="${item.name}"]:checked`);
         if (checked) answers[item.name] = Number(checked.value);
-        else missing.push(item.text);
+        else missing.push(form.querySelector(`input[name="${item.name}"]`).closest("fieldset"));
       }
       if (missing.length) {
-        error.textContent = `Please answer every statement (${missing.length} left).`;
-        error.hidden = false;
+        showProblems(error, missing, `Please answer every statement (${missing.length} left).`);
         return;
       }
       resolve(answers);
@@ -133,18 +190,20 @@ export function questionnaireScreen(root, { items, labels, colorName, colorCss }
   });
 }
 
-function rankingSelects(kind, colors, headingText, firstLabel, lastLabel) {
+function rankingSelects(kind, colors, markers, headingText) {
   const fieldset = element("fieldset", { className: "ranking" }, [element("legend", { text: headingText })]);
+  const row = element("div", { className: "ranking-row" });
   for (let rank = 1; rank <= colors.length; rank += 1) {
     const id = `rank-${kind}-${rank}`;
     const select = element("select", { attrs: { name: `rank_${kind}_${rank}`, id, required: "" } });
-    select.appendChild(element("option", { text: "choose a robot", attrs: { value: "" } }));
-    for (const color of colors) select.appendChild(element("option", { text: `${color} robot`, attrs: { value: color } }));
-    let label = `${rank}.`;
-    if (rank === 1) label += ` ${firstLabel}`;
-    if (rank === colors.length) label += ` ${lastLabel}`;
-    fieldset.appendChild(element("p", {}, [element("label", { text: `${label} `, attrs: { for: id } }), select]));
+    select.appendChild(element("option", { text: "choose", attrs: { value: "" } }));
+    for (const color of colors) {
+      const marker = markers[color] ? `${markers[color]} ` : "";
+      select.appendChild(element("option", { text: `${marker}${color} robot`, attrs: { value: color } }));
+    }
+    row.appendChild(element("span", { className: "rank" }, [element("label", { text: `${rank}. `, attrs: { for: id } }), select]));
   }
+  fieldset.appendChild(row);
   return fieldset;
 }
 
@@ -152,11 +211,12 @@ export function isPermutation(values, colors) {
   return values.length === colors.length && new Set(values).size === colors.length && values.every((v) => colors.includes(v));
 }
 
-export function finalScreen(root, { genders, colors }) {
+export function finalScreen(root, { genders, colors, markers, introHtml, ageMin, ageMax, selfDescribeValue, rankAnticipationPrompt, rankLogicPrompt }) {
   const form = element("form", { className: "final", attrs: { novalidate: "" } });
+  if (introHtml) form.appendChild(setTrustedHtml(element("div", { className: "trusted" }), introHtml));
   const age = element("input", {
     testid: "age",
-    attrs: { type: "number", name: "age", id: "age", min: "18", max: "120", step: "1", inputmode: "numeric" },
+    attrs: { type: "number", name: "age", id: "age", min: String(ageMin), max: String(ageMax), step: "1", inputmode: "numeric" },
   });
   const declined = element("input", { testid: "age-declined", attrs: { type: "checkbox", name: "age_declined", id: "age-declined" } });
   declined.addEventListener("change", () => {
@@ -172,41 +232,52 @@ export function finalScreen(root, { genders, colors }) {
   const selfRow = element("p", {}, [element("label", { text: "Self-description (optional) ", attrs: { for: "gender-self" } }), selfDescription]);
   selfRow.hidden = true;
   gender.addEventListener("change", () => {
-    selfRow.hidden = !/self/.test(gender.value);
+    selfRow.hidden = !selfDescribeValue || gender.value !== selfDescribeValue;
   });
   form.appendChild(element("p", {}, [element("label", { text: "Gender ", attrs: { for: "gender" } }), gender]));
   form.appendChild(selfRow);
 
-  form.appendChild(rankingSelects("anticipation", colors, "Rank the robots from easiest to most difficult to anticipate", "(easiest)", "(most difficult)"));
-  form.appendChild(rankingSelects("logic", colors, "Rank the robots from most logical to most unexpected", "(most logical)", "(most unexpected)"));
+  form.appendChild(rankingSelects("anticipation", colors, markers, rankAnticipationPrompt));
+  form.appendChild(rankingSelects("logic", colors, markers, rankLogicPrompt));
   const comments = element("textarea", { attrs: { name: "comments", id: "comments", maxlength: "2000", rows: "3" } });
   form.appendChild(element("p", {}, [element("label", { text: "Comments (optional) ", attrs: { for: "comments" } }), comments]));
   const error = element("p", { className: "error", testid: "form-error", attrs: { role: "alert" } });
   error.hidden = true;
   form.appendChild(error);
   form.appendChild(element("button", { className: "primary", text: "Submit", testid: "submit", attrs: { type: "submit" } }));
-  screen(root, "final", [element("h1", { text: "About you" }), form]);
+  const section = screen(root, "final", [form]);
+  focusStart(section);
 
   return new Promise((resolve) => {
     form.addEventListener("submit", (event) => {
       event.preventDefault();
       const problems = [];
+      const fields = [];
       let ageValue = null;
       if (!declined.checked) {
         ageValue = Number(age.value);
-        if (age.value.trim() === "" || !Number.isInteger(ageValue) || ageValue < 18 || ageValue > 120) {
-          problems.push("an age between 18 and 120 (or tick “prefer not to say”)");
+        if (age.value.trim() === "" || !Number.isInteger(ageValue) || ageValue < ageMin || ageValue > ageMax) {
+          problems.push(`an age between ${ageMin} and ${ageMax} (or tick “prefer not to say”)`);
+          fields.push(age);
         }
       }
-      if (!gender.value) problems.push("a gender option");
+      if (!gender.value) {
+        problems.push("a gender option");
+        fields.push(gender);
+      }
       const rank = (kind) => colors.map((_, i) => form.querySelector(`select[name="rank_${kind}_${i + 1}"]`).value);
       const rankAnticipation = rank("anticipation");
       const rankLogic = rank("logic");
-      if (!isPermutation(rankAnticipation, colors)) problems.push("each robot exactly once in the first ranking");
-      if (!isPermutation(rankLogic, colors)) problems.push("each robot exactly once in the second ranking");
+      if (!isPermutation(rankAnticipation, colors)) {
+        problems.push("each robot exactly once in the first ranking");
+        fields.push(form.querySelector("select[name=rank_anticipation_1]").closest("fieldset"));
+      }
+      if (!isPermutation(rankLogic, colors)) {
+        problems.push("each robot exactly once in the second ranking");
+        fields.push(form.querySelector("select[name=rank_logic_1]").closest("fieldset"));
+      }
       if (problems.length) {
-        error.textContent = `Please give ${problems.join("; ")}.`;
-        error.hidden = false;
+        showProblems(error, fields, `Please give ${problems.join("; ")}.`);
         return;
       }
       const answers = {
@@ -227,9 +298,9 @@ export function waitingScreen(root, { text }) {
   screen(root, "waiting", [element("p", { className: "waiting", testid: "waiting", text })]);
 }
 
-export function completionScreen(root, { code, redirectUrl }) {
+export function completionScreen(root, { html, code, redirectUrl }) {
   const children = [
-    element("h1", { text: "Thank you!" }),
+    setTrustedHtml(element("div", { className: "trusted" }), html),
     element("p", { text: "Your completion code is:" }),
     element("p", { className: "completion-code", testid: "complete", text: code }),
   ];

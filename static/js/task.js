@@ -7,14 +7,21 @@ import { Responder } from "./input.js";
 export const mazeTrial = {
   name: "maze-prediction",
   parameters: {
-    trial: { type: "object", description: "one entry of GET /api/session `trials`" },
+    trial: { type: "object", description: "one entry of GET /api/session `trials` (cells[0..k], steps)" },
     start_step: { type: "int", unit: "step (0-based)", default: 0 },
     robot_color: { type: "string", unit: "CSS color" },
-    move_delay_ms: { type: "float", unit: "ms", default: 300, description: "key taken -> robot moves" },
+    robot_marker: { type: "string", default: "", description: "the robot's shape, drawn in it" },
+    floor_color: { type: "string", unit: "CSS color", default: "" },
+    goal_color: { type: "string", unit: "CSS color", default: "" },
+    move_delay_ms: { type: "float", unit: "ms", default: 300, description: "key taken -> robot moves (at the earliest)" },
     end_delay_ms: { type: "float", unit: "ms", default: 300, description: "robot at the goal -> end" },
+    late_after_ms: { type: "float", unit: "ms", default: 1000, description: "key press -> 'waiting' note if the move has not arrived" },
+    key_feedback: { type: "bool", default: true, description: "the chosen arrow shown, never right/wrong" },
+    key_feedback_ms: { type: "float", unit: "ms", default: 150 },
     feedback: { type: "bool", default: false },
     feedback_ms: { type: "float", unit: "ms", default: 250 },
-    on_response: { type: "function", description: "called with each prediction as it is made" },
+    on_response: { type: "function", description: "called with each prediction; returns its client_id" },
+    reveal: { type: "function", description: "(step, client_id) -> Promise of {robot_action, next_cell}" },
     on_early_press: { type: "function", description: "called with each early press" },
   },
   // One record per prediction, passed to on_response (and returned at the end, in order).
@@ -30,15 +37,24 @@ export const mazeTrial = {
     early_presses: "int, arrow presses before the onset of this step",
   },
 
-  // Resolves with {responses, completed: true} after the last step, or {completed: false} if
-  // aborted by the returned controller. Never resolves twice.
+  // Resolves with {responses, completed: true} after the last step, {completed: false} if aborted
+  // by the returned controller, or {completed: false, refused: true} if the server refused a
+  // prediction for good (the caller rebuilds from the server's state). Never resolves twice.
+  //
+  // The robot's next cell comes from reveal(): with study.reveal = "after_prediction" it is the
+  // acknowledgement of the stored prediction, so the move is shown once both the move delay has
+  // passed and the acknowledgement has arrived; a late one shows a calm note after late_after_ms.
   run(root, params) {
     const p = { ...defaults(), ...params };
     const { trial } = p;
-    const steps = trial.actions.length;
+    const steps = trial.steps ?? trial.actions.length;
+    const cells = [...trial.cells];
     const view = drawMaze(root, {
       layout: trial.layout,
       robotColor: p.robot_color,
+      robotMarker: p.robot_marker,
+      floorColor: p.floor_color,
+      goalColor: p.goal_color,
       phase: trial.phase,
       block: trial.block,
       maze: trial.maze,
@@ -59,7 +75,13 @@ export const mazeTrial = {
         fn();
       }, ms);
       timers.add(id);
+      return id;
     };
+    const cancel = (id) => {
+      clearTimeout(id);
+      timers.delete(id);
+    };
+    const sleep = (ms) => new Promise((resolve) => later(resolve, ms));
 
     const end = (result) => {
       if (ended) return;
@@ -68,13 +90,55 @@ export const mazeTrial = {
       timers.clear();
       responder.detach();
       view.setAwaiting(false);
+      view.setLate(false);
       resolveEnd({ ...result, responses });
     };
 
+    // The cell after `atStep` (from the acknowledgement), with the late note while it is awaited.
+    const moveOf = (atStep, clientId) => {
+      const lateTimer = later(() => view.setLate(true), p.late_after_ms);
+      return p.reveal(atStep, clientId).then(
+        (move) => {
+          cancel(lateTimer);
+          if (cells.length <= atStep + 1) cells[atStep + 1] = move.next_cell;
+          return move;
+        },
+        (error) => {
+          cancel(lateTimer);
+          throw error;
+        },
+      );
+    };
+
     const present = (atStep) => {
+      view.setLate(false);
       responder.presentNextFrame(
-        () => view.showRobot(trial.cells[atStep], atStep),
+        () => view.showRobot(cells[atStep], atStep),
         () => view.setAwaiting(true),
+      );
+    };
+
+    const advance = (answered, clientId) => {
+      Promise.all([moveOf(answered, clientId), sleep(p.move_delay_ms)]).then(
+        ([move]) => {
+          if (ended) return;
+          if (p.feedback) {
+            view.setFeedback(responses[responses.length - 1].key === move.robot_action ? "correct" : "wrong");
+            later(() => view.setFeedback(null), p.feedback_ms);
+          }
+          if (answered + 1 < steps) {
+            present(answered + 1);
+          } else {
+            // The robot reaches its last cell (the goal); nothing is asked there.
+            view.setLate(false);
+            responder.drawNextFrame(() => {
+              view.showRobot(cells[steps], steps);
+              view.markDone();
+            });
+            later(() => end({ completed: true }), p.end_delay_ms);
+          }
+        },
+        () => end({ completed: false, refused: true }),
       );
     };
 
@@ -93,24 +157,15 @@ export const mazeTrial = {
           early_presses: response.early_presses,
         };
         responses.push(record);
-        p.on_response(record);
-        if (p.feedback) {
-          view.setFeedback(response.key === trial.actions[step] ? "correct" : "wrong");
-          later(() => view.setFeedback(null), p.feedback_ms);
+        const clientId = p.on_response(record);
+        if (p.key_feedback) {
+          // Neutral: the arrow chosen, never whether it was the robot's move.
+          view.showKey(response.key);
+          later(() => view.showKey(null), p.key_feedback_ms);
         }
+        const answered = step;
         step += 1;
-        if (step < steps) {
-          later(() => present(step), p.move_delay_ms);
-        } else {
-          // The robot reaches its last cell (the goal); nothing is asked there.
-          later(() => {
-            responder.drawNextFrame(() => {
-              view.showRobot(trial.cells[steps], steps);
-              view.markDone();
-            });
-            later(() => end({ completed: true }), p.end_delay_ms);
-          }, p.move_delay_ms);
-        }
+        advance(answered, clientId);
       },
       onEarly(press) {
         p.on_early_press({
@@ -123,13 +178,24 @@ export const mazeTrial = {
       },
     });
 
-    // First position: drawn at once (not timed), then the onset frame for start_step.
-    view.showRobot(trial.cells[step], step);
     responder.attach();
     if (step >= steps) {
+      view.showRobot(cells[Math.min(steps, cells.length - 1)], steps);
       later(() => end({ completed: true }), 0);
-    } else {
+    } else if (cells[step] !== undefined) {
+      // First position: drawn at once (not timed), then the onset frame for start_step.
+      view.showRobot(cells[step], step);
       present(step);
+    } else {
+      // Resumed after a reload with the previous step still in the outbox: its acknowledgement
+      // brings the cell to ask from.
+      view.showRobot(cells[cells.length - 1], cells.length - 1);
+      moveOf(step - 1, null).then(
+        () => {
+          if (!ended) present(step);
+        },
+        () => end({ completed: false, refused: true }),
+      );
     }
     return { finished, abort: () => end({ completed: false }) };
   },
@@ -140,7 +206,8 @@ function defaults() {
   for (const [name, spec] of Object.entries(mazeTrial.parameters)) {
     if ("default" in spec) out[name] = spec.default;
   }
-  out.on_response = () => {};
+  out.on_response = () => null;
   out.on_early_press = () => {};
+  out.reveal = () => Promise.reject(new Error("mazeTrial: no reveal() given"));
   return out;
 }
