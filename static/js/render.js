@@ -74,7 +74,10 @@ export function drawMaze(root, { layout, robotColor, robotMarker, floorColor, go
       grid.appendChild(cell);
     }
   });
-  const robot = element("div", { className: "robot", testid: "robot", text: robotMarker || "", attrs: { "aria-hidden": "true" } });
+  // A new robot element at each move, not the same one moved: a node that changes place is a
+  // layout shift (Layout Instability API), one inserted in its new cell is not.
+  const makeRobot = () => element("div", { className: "robot", testid: "robot", text: robotMarker || "", attrs: { "aria-hidden": "true" } });
+  let robot = null;
   // Reserved places (their size never changes, so nothing moves during a maze): the chosen arrow
   // for a moment after each press, and the calm note while a move is late.
   const keyEcho = element("span", { className: "key-echo", testid: "key-echo", attrs: { "aria-hidden": "true" } });
@@ -96,6 +99,8 @@ export function drawMaze(root, { layout, robotColor, robotMarker, floorColor, go
     showRobot(cell, step) {
       const target = cells.get(cell);
       if (!target) throw new Error(`render: cell ${cell} is not in maze ${maze}`);
+      if (robot) robot.remove();
+      robot = makeRobot();
       target.appendChild(robot);
       grid.dataset.robotCell = cell;
       grid.dataset.step = String(step);

@@ -10,11 +10,14 @@ from typing import Any
 ARROWS = {"up": "ArrowUp", "down": "ArrowDown", "left": "ArrowLeft", "right": "ArrowRight"}
 MAZE = "[data-testid=maze]"
 AWAITING = '[data-testid=maze][data-awaiting="true"]'
+# The move waits for the prediction's acknowledgement; after ~1 s without it the maze says so.
+LATE = '[data-testid=maze][data-late="true"]'
 ANY_SCREEN = ", ".join(
     [
         "[data-testid=consent-accept]",
         "[data-testid=continue]",
         AWAITING,
+        LATE,
         "input[name=anticipation]",
         "[data-testid=age]",
         "[data-testid=complete]",
@@ -61,7 +64,7 @@ class Driver:
         handle = self.page.wait_for_selector(ANY_SCREEN, timeout=timeout)
         testid = handle.get_attribute("data-testid")
         if testid == "maze":
-            return "maze"
+            return "maze" if handle.get_attribute("data-awaiting") == "true" else "waiting"
         if testid in {"consent-accept", "continue", "age", "complete"}:
             return str(testid)
         return "questionnaire"
@@ -93,6 +96,8 @@ class Driver:
             self.fill_questionnaire()
         elif what == "age":
             self.fill_final(age=final_age)
+        elif what == "waiting":
+            page.wait_for_timeout(200)  # the acknowledgement is late: the page goes on by itself
         return what
 
     def fill_questionnaire(self) -> None:

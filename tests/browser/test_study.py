@@ -344,6 +344,10 @@ def test_page_events_are_logged_and_completion_redirects(
     page.route(f"{REDIRECT_BASE}*", panel)
     pid = participant("events")
     open_study(page, server, pid)
+    # Page events are a session's: there is none before consent, so agree first.
+    driver = Driver(page)
+    assert driver.step() == "consent-accept"
+    page.wait_for_selector("[data-testid=continue]")
     page.click("[data-testid=fullscreen]")
     page.wait_for_function("() => document.fullscreenElement !== null")
     page.evaluate("() => document.exitFullscreen()")
@@ -360,7 +364,6 @@ def test_page_events_are_logged_and_completion_redirects(
         }
       }"""
     )
-    driver = Driver(page)
     assert driver.run_until() == "complete"
     code = page.text_content("[data-testid=complete]").strip()
     assert page.get_attribute("[data-testid=redirect]", "href") == f"{REDIRECT_BASE}?cc={code}"
