@@ -138,7 +138,7 @@ function likertItem(item, labels) {
 // Marks the fields with a problem and brings the first into view (a screen may be taller than
 // a small window); the message is announced through role=alert.
 function showProblems(error, fields, text) {
-  for (const el of error.form.querySelectorAll("[aria-invalid]")) el.removeAttribute("aria-invalid");
+  for (const el of error.closest("form").querySelectorAll("[aria-invalid]")) el.removeAttribute("aria-invalid");
   for (const field of fields) field.setAttribute("aria-invalid", "true");
   error.textContent = text;
   error.hidden = false;

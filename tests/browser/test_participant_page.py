@@ -123,9 +123,9 @@ new PerformanceObserver((list) => {
 def test_no_layout_shift_during_a_maze(page: Any, short_server: Any) -> None:
     page.add_init_script(script=LAYOUT_SHIFTS)
     driver, _pid = to_first_maze(page, short_server, "cls")
-    # Next maze, from its first awaited step to its end: every shift there counts, even those
+    # A test maze, from its first awaited step to its end: every shift there counts, even those
     # right after a key press (which the CLS score itself would forgive).
-    while read_prompt(page).phase == "practice":
+    while driver.current() != "maze" or read_prompt(page).phase == "practice":
         driver.step()
     page.wait_for_selector(AWAITING)
     start = page.evaluate("() => performance.now()")
@@ -149,6 +149,12 @@ def test_no_layout_shift_during_a_maze(page: Any, short_server: Any) -> None:
     during = [v for t, v in shifts if start <= t <= end]
     assert presses >= 2
     assert sum(during) == 0, during
+    # The instrument sees a shift when there is one: push the screen down by 80 px.
+    page.evaluate(
+        """() => { const d = document.createElement('div'); d.style.height = '80px';
+                   document.getElementById('app').prepend(d); }"""
+    )
+    page.wait_for_function("() => window.__shifts.some(([t, v]) => v > 0)", timeout=5000)
 
 
 def test_keyboard_focus_on_every_screen(page: Any, short_server: Any) -> None:
@@ -247,7 +253,8 @@ def rgb(css: str) -> tuple[float, ...]:
 RENDERED_COLORS = """() => {
   const style = (sel) => getComputedStyle(document.querySelector(sel)).backgroundColor;
   return {robot: style('[data-testid=robot]'), floor: style('.cell-floor'),
-          goal: style('.cell-goal'), marker: document.querySelector('[data-testid=robot]').textContent};
+          goal: style('.cell-goal'),
+          marker: document.querySelector('[data-testid=robot]').textContent};
 }"""
 
 
@@ -287,7 +294,9 @@ def test_every_text_comes_from_the_config_once(page: Any, texts_server: Any) -> 
         for v in [*TEXTS.values(), *FINAL_KEYS.values(), *LABELS, *ITEMS.values()]
     } - {"DECLINED-TXT-5", "21", "99"}
     assert expected <= set(seen), expected - set(seen)
-    assert all(n == 1 for n in seen.values()), {k: n for k, n in seen.items() if n != 1}
+    # Each text once on its screen; the Likert labels once per statement (three statements).
+    times = {k: (len(ITEMS) if k in LABELS else 1) for k in seen}
+    assert seen == times, {k: n for k, n in seen.items() if n != times[k]}
     # Every robot (practice and the three of the test) against the floor and the goal, from the
     # colours Chromium rendered; each has its own marker.
     assert len(robots) == 4, robots
@@ -325,7 +334,9 @@ def test_a_touch_only_device_is_asked_to_come_back_on_a_computer(
         pid = participant("phone")
         open_study(page, short_server, pid)
         page.wait_for_selector("[data-testid=device-problems]")
-        kinds = page.eval_on_selector_all("[data-problem]", "els => els.map(e => e.dataset.problem)")
+        kinds = page.eval_on_selector_all(
+            "[data-problem]", "els => els.map(e => e.dataset.problem)"
+        )
         assert "touch" in kinds
         assert "computer" in page.inner_text("[data-problem=touch]")
         assert page.query_selector("[data-testid=consent-accept]") is None
