@@ -362,3 +362,24 @@ def test_a_small_window_is_asked_to_grow_live(pw_browser: Any, short_server: Any
         assert session_rows(short_server, pid) == []
     finally:
         context.close()
+
+
+def test_every_screen_fits_1024_by_640(pw_browser: Any, short_server: Any) -> None:
+    context = pw_browser.new_context(viewport={"width": 1024, "height": 640})
+    try:
+        page = context.new_page()
+        open_study(page, short_server, participant("fit"))
+        driver = Driver(page)
+        sizes = "() => [document.documentElement.scrollWidth, document.documentElement.scrollHeight]"
+        checked = set()
+        while True:
+            what = driver.current()
+            width, height = page.evaluate(sizes)
+            assert (width, height) == (1024, 640) or (width <= 1024 and height <= 640), what
+            checked.add(what)
+            if what == "complete":
+                break
+            driver.step()
+        assert {"consent-accept", "continue", "maze", "questionnaire", "age"} <= checked
+    finally:
+        context.close()
