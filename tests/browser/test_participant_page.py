@@ -370,12 +370,14 @@ def test_every_screen_fits_1024_by_640(pw_browser: Any, short_server: Any) -> No
         page = context.new_page()
         open_study(page, short_server, participant("fit"))
         driver = Driver(page)
-        sizes = "() => [document.documentElement.scrollWidth, document.documentElement.scrollHeight]"
+        sizes = (
+            "() => [document.documentElement.scrollWidth, document.documentElement.scrollHeight]"
+        )
         checked = set()
         while True:
             what = driver.current()
             width, height = page.evaluate(sizes)
-            assert (width, height) == (1024, 640) or (width <= 1024 and height <= 640), what
+            assert width <= 1024 and height <= 640, (what, width, height)  # no scrolling
             checked.add(what)
             if what == "complete":
                 break
@@ -383,3 +385,49 @@ def test_every_screen_fits_1024_by_640(pw_browser: Any, short_server: Any) -> No
         assert {"consent-accept", "continue", "maze", "questionnaire", "age"} <= checked
     finally:
         context.close()
+
+
+def test_a_pilot_run_skips_mazes_and_blocks_and_completes(page: Any, short_server: Any) -> None:
+    import httpx
+
+    made = httpx.post(
+        f"{short_server.base_url}/api/admin/pilot-links",
+        headers={"Authorization": "Bearer browser-test-admin-token-91c2d"},
+    )
+    assert made.status_code == 200, made.text
+    url = made.json()["url"]
+    pid = re.search(r"participant=([^&]+)", url).group(1)  # type: ignore[union-attr]
+    page.goto(short_server.base_url + url)
+    driver = Driver(page)
+    assert driver.step() == "consent-accept"
+    assert page.is_visible("[data-testid=pilot-bar]")
+    # Practice: skip the maze at once; block 1: skip the whole block from its first maze.
+    assert driver.run_until("maze") == "maze"
+    assert read_prompt(page).phase == "practice"
+    page.click("[data-testid=pilot-skip-maze]")
+    assert driver.run_until("maze") == "maze"
+    assert read_prompt(page).block == 1
+    page.click("[data-testid=pilot-skip-block]")
+    assert driver.current() == "questionnaire"  # the block's questionnaire is still asked
+    assert driver.run_until() == "complete"
+    rows = short_server.query(
+        "SELECT s.pilot, s.status, t.block, count(p.id) AS n FROM sessions s"
+        " JOIN participants pa ON pa.id = s.participant_id"
+        " JOIN trajectories t ON t.session_id = s.id"
+        " LEFT JOIN predictions p ON p.trajectory_id = t.id"
+        " WHERE pa.external_id = ? GROUP BY t.id",
+        (pid,),
+    )
+    assert {(r["pilot"], r["status"]) for r in rows} == {(1, "completed")}
+    by_block: dict[int, int] = {}
+    for r in rows:
+        by_block[r["block"]] = by_block.get(r["block"], 0) + r["n"]
+    assert by_block[0] == 0 and by_block[1] == 0  # skipped
+    assert by_block[2] > 0 and by_block[3] > 0  # answered
+
+
+def test_a_real_participant_has_no_pilot_bar(page: Any, short_server: Any) -> None:
+    open_study(page, short_server, participant("no-pilot"))
+    Driver(page).step()
+    page.wait_for_selector("[data-testid=continue]")
+    assert page.is_hidden("[data-testid=pilot-bar]")
