@@ -77,6 +77,15 @@ def drive(page: Any, server: LiveServer, pid: str, seconds: float) -> None:
         pass
 
 
+def in_thread(make: Any) -> Any:
+    """asyncio.run(make()) in a thread: sync Playwright owns this thread's event loop."""
+    out: list[Any] = []
+    thread = threading.Thread(target=lambda: out.append(asyncio.run(make())))
+    thread.start()
+    thread.join()
+    return out[0]
+
+
 def run_load(out: list[Result], port: int, people: list[Any], rate: float, seconds: float) -> None:
     """load.py's human-pace phase, in its own event loop (a thread beside the browser)."""
     out.append(asyncio.run(human_pace(port, people, rate, seconds, 1)))
@@ -111,7 +120,8 @@ def main() -> int:
                 page = context.new_page()
                 drive(page, server, f"idle-{reveal}", args.duration / 2)
                 idle = gaps(server, f"idle-{reveal}")
-                people = asyncio.run(make_participants(server.url, args.participants, "load"))
+                url, n = server.url, args.participants
+                people = in_thread(lambda: make_participants(url, n, "load"))
                 load: list[Result] = []
                 thread = threading.Thread(
                     target=run_load, args=(load, server.port, people, args.rate, args.duration)
