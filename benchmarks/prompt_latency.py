@@ -77,10 +77,10 @@ def drive(page: Any, server: LiveServer, pid: str, seconds: float) -> None:
         pass
 
 
-def in_thread(make: Any) -> Any:
-    """asyncio.run(make()) in a thread: sync Playwright owns this thread's event loop."""
+def in_thread(make: Any, *args: Any) -> Any:
+    """asyncio.run(make(*args)) in a thread: sync Playwright owns this thread's event loop."""
     out: list[Any] = []
-    thread = threading.Thread(target=lambda: out.append(asyncio.run(make())))
+    thread = threading.Thread(target=lambda: out.append(asyncio.run(make(*args))))
     thread.start()
     thread.join()
     return out[0]
@@ -120,8 +120,7 @@ def main() -> int:
                 page = context.new_page()
                 drive(page, server, f"idle-{reveal}", args.duration / 2)
                 idle = gaps(server, f"idle-{reveal}")
-                url, n = server.url, args.participants
-                people = in_thread(lambda: make_participants(url, n, "load"))
+                people = in_thread(make_participants, server.url, args.participants, "load")
                 load: list[Result] = []
                 thread = threading.Thread(
                     target=run_load, args=(load, server.port, people, args.rate, args.duration)
