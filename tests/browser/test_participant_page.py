@@ -400,7 +400,7 @@ def test_a_pilot_run_skips_mazes_and_blocks_and_completes(page: Any, short_serve
     page.goto(short_server.base_url + url)
     driver = Driver(page)
     assert driver.step() == "consent-accept"
-    assert page.is_visible("[data-testid=pilot-bar]")
+    page.wait_for_selector("[data-testid=pilot-bar]", state="visible")
     # Practice: skip the maze at once; block 1: skip the whole block from its first maze.
     assert driver.run_until("maze") == "maze"
     assert read_prompt(page).phase == "practice"
