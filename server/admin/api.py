@@ -9,7 +9,7 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Query
 from fastapi.responses import StreamingResponse
 
-from server.admin import export, service
+from server.admin import export, pilot, service
 from server.admin.auth import AdminDep
 from server.clock import utcnow
 from server.deps import DbDep, ReadDbDep, RuntimeDep, ServicesDep
@@ -60,6 +60,12 @@ def include_participant(
 ) -> dict[str, Any]:
     """Revoke a session's manual exclusion, with a reason; audited."""
     return service.set_manual_exclusion(db, principal, "include", target)
+
+
+@router.post("/pilot-links")
+def create_pilot_link(services: ServicesDep, principal: AdminDep) -> dict[str, str]:
+    """A new pilot link (signed, expires after APP_PILOT_LINK_DAYS): its session is marked pilot."""
+    return pilot.create_pilot_link(services)
 
 
 @router.post("/participants/withdraw")
