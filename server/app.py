@@ -12,6 +12,7 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
+import sqlalchemy.exc
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -19,12 +20,13 @@ from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 from starlette.concurrency import run_in_threadpool
 
-from server import middleware
+from server import health, middleware
 from server.admin import api as admin_api
 from server.admin import auth
 from server.admin import pages as admin_pages
 from server.admin.throttle import LoginThrottle
 from server.db import engine as dbengine
+from server.db import faults
 from server.db.writer import CommitFailed, Writer
 from server.deps import Services
 from server.errors import FieldError, Incomplete, StoreError
@@ -102,7 +104,20 @@ def _install_error_handlers(app: FastAPI) -> None:
         return JSONResponse(
             {"detail": "not stored (database error): send it again"},
             status_code=503,
-            headers={"Cache-Control": "no-store"},
+            headers={"Cache-Control": "no-store", "Retry-After": "1"},
+        )
+
+    @app.exception_handler(sqlalchemy.exc.DBAPIError)
+    async def _database_error(_request: Request, exc: sqlalchemy.exc.DBAPIError) -> JSONResponse:
+        # A fault outside the writer (an admin write, a read): 503, the reason logged in one
+        # line (no statement, no parameters); anything else stays a 500 with its traceback.
+        if not faults.is_fault(exc):
+            raise exc
+        log.error("database fault: %s", faults.reason(exc))
+        return JSONResponse(
+            {"detail": "the database is unavailable: try again shortly"},
+            status_code=503,
+            headers={"Cache-Control": "no-store", "Retry-After": "1"},
         )
 
     @app.exception_handler(RequestValidationError)
@@ -181,5 +196,6 @@ def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
     app.include_router(participant_routes.router)
     app.include_router(admin_pages.router)
     app.include_router(admin_api.router)
+    app.include_router(health.router)
     middleware.install(app, debug=settings.debug)  # headers outermost, then the body limit
     return app

@@ -1,4 +1,4 @@
-"""Security headers on every response, a 64 KiB request body limit, the docs switch, /healthz.
+"""Security headers on every response, a 64 KiB request body limit, the docs switch.
 
 Both middlewares are plain ASGI (no BaseHTTPMiddleware): they never buffer a body, and the limit
 holds for chunked uploads that carry no Content-Length.
@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from fastapi import APIRouter, FastAPI, Request
+from fastapi import FastAPI
 from starlette.datastructures import MutableHeaders
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -154,27 +154,7 @@ class BodyLimitMiddleware:
             await _send_status(send, 413, too_large_detail)
 
 
-ops_router = APIRouter(include_in_schema=False)
-
-
-@ops_router.get("/healthz")
-async def healthz() -> dict[str, str]:
-    """Liveness, and the load benchmark's no-op baseline: touches no database."""
-    return {"status": "ok"}
-
-
-@ops_router.post("/healthz")
-async def healthz_post(request: Request) -> dict[str, str]:
-    """The no-op baseline for writes: parses a JSON body like a prediction, stores nothing."""
-    try:
-        json.loads(await request.body())
-    except ValueError:
-        return {"status": "invalid json"}
-    return {"status": "ok"}
-
-
 def install(app: FastAPI, *, debug: bool = False, max_body_bytes: int = MAX_BODY_BYTES) -> None:
-    """Adds the middlewares (headers outermost, so a 413 carries them too) and /healthz."""
+    """Adds the middlewares (headers outermost, so a 413 carries them too)."""
     app.add_middleware(BodyLimitMiddleware, max_bytes=max_body_bytes)
     app.add_middleware(SecurityHeadersMiddleware, debug=debug)
-    app.include_router(ops_router)

@@ -11,6 +11,7 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.schema import CreateColumn
 
+from server.db import faults
 from server.db.models import Base
 
 # Execution option read by the "begin" listener: participant calls always write (last_seen_at),
@@ -21,17 +22,25 @@ BEGIN_IMMEDIATE = "pl_begin_immediate"
 
 
 def make_engine(url: str, *, busy_timeout_ms: int = 10_000, echo: bool = False) -> Engine:
-    """An engine for `url`; SQLite connections get their pragmas from a connect listener."""
+    """An engine for `url`; SQLite connections get their pragmas from a connect listener.
+
+    hide_parameters: an error's message (logged with its traceback) never carries the statement's
+    parameters, which are participants' answers. A connection that a fault left stale is
+    invalidated with the pool (_drop_stale_connections)."""
     parsed = make_url(url)
     if parsed.get_backend_name() != "sqlite":
-        return create_engine(url, echo=echo, pool_pre_ping=True)
+        engine = create_engine(url, echo=echo, pool_pre_ping=True, hide_parameters=True)
+        event.listen(engine, "handle_error", _drop_stale_connections)
+        return engine
     if parsed.database and parsed.database != ":memory:":
         Path(parsed.database).parent.mkdir(parents=True, exist_ok=True)
     engine = create_engine(
         url,
         echo=echo,
+        hide_parameters=True,
         connect_args={"check_same_thread": False, "timeout": busy_timeout_ms / 1000},
     )
+    event.listen(engine, "handle_error", _drop_stale_connections)
 
     @event.listens_for(engine, "connect")
     def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
@@ -50,6 +59,15 @@ def make_engine(url: str, *, busy_timeout_ms: int = 10_000, echo: bool = False) 
         conn.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
 
     return engine
+
+
+def _drop_stale_connections(context: Any) -> None:
+    """A connection opened while the database could not be written stays unable to write after
+    the fault ends (SQLite opened the file read-only; a PostgreSQL session began read-only):
+    treated as a disconnect, SQLAlchemy invalidates it and every pooled connection of its age, so
+    the next checkout connects afresh."""
+    if faults.is_stale_connection(context.original_exception):
+        context.is_disconnect = True
 
 
 def make_sessionmakers(engine: Engine) -> tuple[sessionmaker[Session], sessionmaker[Session]]:

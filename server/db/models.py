@@ -292,3 +292,13 @@ class AuditRecord(Base):
     action: Mapped[str] = mapped_column(String(50))  # withdraw | delete | login | logout ...
     target: Mapped[str | None] = mapped_column(String(200))  # external id / session public id
     detail: Mapped[str | None] = mapped_column(Text)
+
+
+class HealthProbe(Base):
+    """One row that /healthz rewrites when no write has been committed for a second: proof that
+    the database takes writes (server/health.py)."""
+
+    __tablename__ = "health_probe"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    probed_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)

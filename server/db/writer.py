@@ -11,6 +11,13 @@ resolved before its batch's COMMIT has returned: an acknowledgement still means 
 durable. If the COMMIT fails, every operation of the batch gets CommitFailed
 (nothing of it was acknowledged; the client retries with the same client_id, which idempotency
 makes safe).
+
+A database fault (server/db/faults.py: the file became unwritable, the disk is full, the connection
+was lost, a privilege was revoked) is the same as a failed COMMIT wherever it is raised, in an
+operation or at COMMIT: the whole batch gets CommitFailed and the connection is replaced, so a
+connection opened during the fault (SQLite silently opens an unwritable file read-only; a
+PostgreSQL session opened read-only stays so) never outlives it. The writer keeps the outcome
+of its latest batch (`health`), which /healthz reports.
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ from typing import Any, TypeVar
 from sqlalchemy import Connection, Engine
 from sqlalchemy.orm import Session
 
-from server.db import dbapi
+from server.db import dbapi, faults
 from server.db.engine import BEGIN_IMMEDIATE
 
 log = logging.getLogger(__name__)
@@ -75,7 +82,17 @@ def session_op(
 
 
 class CommitFailed(Exception):
-    """The batch's COMMIT (or BEGIN) failed: nothing of it is acknowledged; retry."""
+    """The batch's COMMIT (or BEGIN) failed, or the database faulted: nothing of it is
+    acknowledged; retry."""
+
+
+@dataclass(frozen=True)
+class BatchOutcome:
+    """What the writer's latest batch came to: committed (error None) or not, and when
+    (time.monotonic())."""
+
+    at: float
+    error: str | None = None
 
 
 class Writer:
@@ -92,6 +109,12 @@ class Writer:
         self._conn: Connection | None = None
         # Read on every submit: a plain flag, where Thread.is_alive() took a lock each time.
         self._running = False
+        # Written by the writer thread only; one reference assignment, read by /healthz.
+        self.health: BatchOutcome | None = None
+
+    @property
+    def running(self) -> bool:
+        return self._running
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="pl-writer", daemon=True)
@@ -175,10 +198,16 @@ class Writer:
                 outcomes = self._transaction(conn, live, isolated=True)
                 assert outcomes is not None
         except Exception as exc:
-            log.exception("writer: a batch of %d failed; none of it is acknowledged", len(live))
+            why = faults.reason(exc)
+            self.health = BatchOutcome(time.monotonic(), why)
+            if faults.is_fault(exc):  # expected in operation: one line, the reason only
+                log.error("writer: a batch of %d failed, none acknowledged: %s", len(live), why)
+            else:
+                log.exception("writer: a batch of %d failed; none of it is acknowledged", len(live))
             self._discard()
-            _resolve_soon([(loop, fut, None, CommitFailed(str(exc))) for _op, loop, fut in live])
+            _resolve_soon([(loop, fut, None, CommitFailed(why)) for _op, loop, fut in live])
             return
+        self.health = BatchOutcome(time.monotonic())
         # Only now, after COMMIT returned, may anyone learn of these results.
         _resolve_soon(outcomes)
 
@@ -198,7 +227,9 @@ class Writer:
         tx = conn.begin()
         try:
             done = {} if isolated else _run_groups(conn, [op for op, _loop, _fut in live])
-        except Exception:
+        except Exception as exc:
+            if faults.is_fault(exc):
+                raise  # the whole batch fails: _write answers CommitFailed, a new connection
             tx.rollback()
             return None
         cur = dbapi.cursor(conn)
@@ -213,6 +244,8 @@ class Writer:
                 else:
                     result = op(conn)
             except Exception as exc:
+                if faults.is_fault(exc):
+                    raise  # not this operation's refusal: the database cannot write
                 if not isolated:
                     tx.rollback()
                     return None

@@ -40,6 +40,10 @@ def make_app(debug: bool = False) -> tuple[FastAPI, list[str]]:
         stored.append(data.decode())
         return {"n": len(data)}
 
+    @app.get("/ok")
+    def ok() -> dict[str, str]:
+        return {"status": "ok"}
+
     @app.get("/boom")
     def boom() -> None:
         raise HTTPException(418, "teapot")
@@ -68,7 +72,7 @@ def assert_security_headers(headers: object) -> None:
 
 @pytest.mark.parametrize(
     ("method", "path", "status"),
-    [("GET", "/healthz", 200), ("GET", "/nowhere", 404), ("GET", "/boom", 418),
+    [("GET", "/ok", 200), ("GET", "/nowhere", 404), ("GET", "/boom", 418),
      ("POST", "/store", 422), ("GET", "/store", 405)],
 )  # fmt: skip
 def test_headers_on_every_response(method: str, path: str, status: int) -> None:
