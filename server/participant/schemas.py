@@ -1,11 +1,18 @@
-"""Participant request bodies: extra="forbid", strict types, bounded fields (docs/api.md)."""
+"""Participant request bodies: extra="forbid", strict types, bounded fields (docs/api.md).
+
+Free text carries `Storable`: a NUL character (PostgreSQL cannot store one) or an unpaired
+surrogate (no UTF-8 form, so no backend can) is refused with a 422 naming the field, the same on
+both backends, before anything reaches the database.
+"""
 
 from __future__ import annotations
 
+import re
 from typing import Annotated, Literal, TypeVar
 
 from fastapi.exceptions import RequestValidationError
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -13,6 +20,22 @@ from pydantic import (
     ValidationError,
     model_validator,
 )
+
+_UNSTORABLE = re.compile("[\x00\ud800-\udfff]")
+
+
+def storable(value: str) -> str:
+    """`value`, if every backend can store it (no NUL, no unpaired surrogate)."""
+    found = _UNSTORABLE.search(value)
+    if found is not None:
+        what = "NUL (\\u0000)" if found.group() == "\x00" else "an unpaired surrogate"
+        raise ValueError(f"contains {what}, which cannot be stored; remove it")
+    return value
+
+
+# On every free-text field, after its length bound.
+Storable = AfterValidator(storable)
+
 
 ClientId = Annotated[
     str,
@@ -26,7 +49,7 @@ Position = Annotated[int, Field(ge=0, le=1000)]
 Step = Annotated[int, Field(ge=0, le=100_000)]
 Timestamp = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Likert = Annotated[int, Field(ge=1, le=7)]
-Color = Annotated[str, StringConstraints(max_length=50)]
+Color = Annotated[str, StringConstraints(max_length=50), Storable]
 EVENT_KINDS = (
     "blur",
     "focus",
@@ -74,7 +97,7 @@ class EventIn(Body):
     maze_position: Position | None = None
     step: Step | None = None
     client_ts: Timestamp | None = None
-    detail: Annotated[str, StringConstraints(max_length=500)] | None = None
+    detail: Annotated[str, StringConstraints(max_length=500), Storable] | None = None
 
 
 class QuestionnaireIn(Body):
@@ -89,11 +112,13 @@ class FinalIn(Body):
     client_id: ClientId
     age: Annotated[int, Field(ge=18, le=120)] | None
     age_declined: bool = False
-    gender: Annotated[str, StringConstraints(min_length=1, max_length=30)]
-    gender_self_description: Annotated[str, StringConstraints(max_length=200)] | None = None
+    gender: Annotated[str, StringConstraints(min_length=1, max_length=30), Storable]
+    gender_self_description: Annotated[str, StringConstraints(max_length=200), Storable] | None = (
+        None
+    )
     rank_anticipation: Annotated[list[Color], Field(min_length=1, max_length=10)]
     rank_logic: Annotated[list[Color], Field(min_length=1, max_length=10)]
-    comments: Annotated[str, StringConstraints(max_length=5000)] | None = None
+    comments: Annotated[str, StringConstraints(max_length=5000), Storable] | None = None
 
     @model_validator(mode="after")
     def _age_or_declined(self) -> FinalIn:
