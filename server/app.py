@@ -24,7 +24,7 @@ from server import health, middleware
 from server.admin import api as admin_api
 from server.admin import auth
 from server.admin import pages as admin_pages
-from server.admin.throttle import LoginThrottle
+from server.admin.throttle import make_throttles
 from server.db import engine as dbengine
 from server.db import faults
 from server.db.writer import CommitFailed, Writer
@@ -148,6 +148,7 @@ def make_services(settings: Settings) -> Services:
         settings.database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms
     )
     write_sessions, read_sessions = dbengine.make_sessionmakers(engine)
+    login_throttle, token_throttle = make_throttles(engine, settings.rate_limit_storage)
     return Services(
         settings=settings,
         engine=engine,
@@ -157,7 +158,8 @@ def make_services(settings: Settings) -> Services:
         hot_cache=HotPathCache(),
         templates=Jinja2Templates(directory=str(settings.templates_dir)),
         asset_version=asset_version(settings.static_dir),
-        login_throttle=LoginThrottle(),
+        login_throttle=login_throttle,
+        token_throttle=token_throttle,
     )
 
 
@@ -197,5 +199,5 @@ def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
     app.include_router(admin_pages.router)
     app.include_router(admin_api.router)
     app.include_router(health.router)
-    middleware.install(app, debug=settings.debug)  # headers outermost, then the body limit
+    middleware.install(app, debug=settings.debug, trusted_proxies=settings.trusted_proxy_list)
     return app

@@ -17,7 +17,7 @@ from sqlalchemy import Engine
 from sqlalchemy.orm import Session
 from sqlalchemy.orm import sessionmaker as SessionMaker
 
-from server.admin.throttle import LoginThrottle
+from server.admin.throttle import Throttle
 from server.db.writer import Writer
 from server.participant.cache import HotPathCache
 from server.settings import Settings
@@ -36,7 +36,8 @@ class Services:
     hot_cache: HotPathCache
     templates: Jinja2Templates
     asset_version: str
-    login_throttle: LoginThrottle
+    login_throttle: Throttle  # failed admin logins per address (server/admin/throttle.py)
+    token_throttle: Throttle  # failed bearer tokens per address
     _runtime: StudyRuntime | None = field(default=None, repr=False)
 
     @property

@@ -1,17 +1,20 @@
-"""Security headers on every response, a 64 KiB request body limit, the docs switch.
+"""Security headers on every response, a 64 KiB request body limit, the docs switch, the client's
+address (proxy headers only from APP_TRUSTED_PROXIES), HEAD answered as GET.
 
-Both middlewares are plain ASGI (no BaseHTTPMiddleware): they never buffer a body, and the limit
-holds for chunked uploads that carry no Content-Length.
+Every middleware is plain ASGI (no BaseHTTPMiddleware): none buffers a body, and the limit holds
+for chunked uploads that carry no Content-Length.
 """
 
 from __future__ import annotations
 
+import ipaddress
 import json
 from typing import Any
 
 from fastapi import FastAPI
 from starlette.datastructures import MutableHeaders
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
 MAX_BODY_BYTES = 64 * 1024
 
@@ -154,7 +157,78 @@ class BodyLimitMiddleware:
             await _send_status(send, 413, too_large_detail)
 
 
-def install(app: FastAPI, *, debug: bool = False, max_body_bytes: int = MAX_BODY_BYTES) -> None:
-    """Adds the middlewares (headers outermost, so a 413 carries them too)."""
+def _is_ip(host: str) -> bool:
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        return False
+    return True
+
+
+class ClientAddressMiddleware:
+    """scope["client"] is the socket's peer, unless that peer is one of `trusted_proxies`: then
+    uvicorn's ProxyHeadersMiddleware takes the client from X-Forwarded-For (the nearest address
+    not itself trusted) and the scheme from X-Forwarded-Proto. A forwarded value that is not an
+    IP address is ignored. Everything downstream (throttles, audit, logs) reads
+    request.client.host and so sees the resolved address; `python -m server` runs uvicorn with
+    its own proxy handling off, so this is the only place a forwarded header is believed."""
+
+    _PEER = "pl.peer"
+
+    def __init__(self, app: ASGIApp, *, trusted_proxies: list[str]) -> None:
+        self.app = app
+        self.resolve = (
+            ProxyHeadersMiddleware(self._checked, trusted_hosts=trusted_proxies)  # type: ignore[arg-type]
+            if trusted_proxies
+            else None
+        )
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if self.resolve is None or scope["type"] not in ("http", "websocket"):
+            await self.app(scope, receive, send)
+            return
+        scope[self._PEER] = scope.get("client")
+        await self.resolve(scope, receive, send)  # type: ignore[arg-type]
+
+    async def _checked(self, scope: Scope, receive: Receive, send: Send) -> None:
+        client = scope.get("client")
+        if client and not _is_ip(client[0]):
+            scope["client"] = scope[self._PEER]
+        await self.app(scope, receive, send)
+
+
+class HeadAsGetMiddleware:
+    """HEAD is answered as GET without the body (RFC 9110 9.3.2): FastAPI routes declare GET
+    only, and a HEAD to them would be 405. The headers, Content-Length included, are GET's."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["method"] != "HEAD":
+            await self.app(scope, receive, send)
+            return
+
+        async def send_headers_only(message: Message) -> None:
+            if message["type"] == "http.response.body":
+                if message.get("more_body", False):
+                    return
+                message = {"type": "http.response.body", "body": b"", "more_body": False}
+            await send(message)
+
+        await self.app({**scope, "method": "GET"}, receive, send_headers_only)
+
+
+def install(
+    app: FastAPI,
+    *,
+    debug: bool = False,
+    max_body_bytes: int = MAX_BODY_BYTES,
+    trusted_proxies: list[str] | None = None,
+) -> None:
+    """Adds the middlewares: the client's address outermost (everything inside sees it), then
+    the headers (so a 413 carries them too), HEAD as GET, the body limit."""
     app.add_middleware(BodyLimitMiddleware, max_bytes=max_body_bytes)
+    app.add_middleware(HeadAsGetMiddleware)
     app.add_middleware(SecurityHeadersMiddleware, debug=debug)
+    app.add_middleware(ClientAddressMiddleware, trusted_proxies=trusted_proxies or [])

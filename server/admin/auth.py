@@ -9,8 +9,10 @@
 - CSRF: a synchronizer token stored with the session, required on every state-changing request
   made with the cookie (form field `csrf_token` or header `X-CSRF-Token`). Bearer requests carry
   no ambient credential and need none. The login form itself uses a double-submit token.
-- Throttle (`limits`, moving windows): 5 failed logins from one address within 60 s -> 429 for
-  60 s from the 5th; only failures are counted, and the lockout is tested before the password.
+- Throttles (server/admin/throttle.py, a store every worker shares): 5 failed logins from one
+  address within 60 s -> 429 for 60 s from the 5th; wrong bearer tokens the same, counted apart.
+  Only failures count, and the lockout is tested before the secret. The address is the resolved
+  client (server/middleware.py: proxy headers only from APP_TRUSTED_PROXIES).
 """
 
 from __future__ import annotations
@@ -29,9 +31,10 @@ from fastapi import Depends, HTTPException, Request
 from sqlalchemy.orm import Session
 
 from server.admin import store
+from server.admin.throttle import Throttle
 from server.clock import as_utc, utcnow
 from server.db.models import AdminLogin
-from server.deps import DbDep, SettingsDep
+from server.deps import DbDep, ServicesDep, SettingsDep
 from server.tokens import hash_token
 
 log = logging.getLogger("server.admin")
@@ -93,8 +96,8 @@ def bootstrap_admin(
     if generated is not None:
         # Printed exactly once: the next start finds the hash and cannot recover the password.
         log.warning(
-            "\n  Admin login: %s\n  Generated admin password (shown only now; set"
-            " APP_ADMIN_PASSWORD to choose one): %s\n",
+            "Admin login: %s. Generated admin password (shown only now; set"
+            " APP_ADMIN_PASSWORD to choose one): %s",
             url,
             generated,
         )
@@ -196,15 +199,33 @@ def _refuse(
     return HTTPException(status_code=status, detail=detail, headers=headers)
 
 
-def authenticate(request: Request, db: Session, settings: Any) -> AdminPrincipal | None:
+def check_token(request: Request, settings: Any, throttle: Throttle | None) -> bool:
+    """Whether the Authorization header holds the bearer token. A wrong one counts as a failure of
+    the request's address; a locked-out address gets 429 before its token is looked at."""
+    scheme, _, value = request.headers.get("authorization", "").partition(" ")
+    expected = _secret(settings, "admin_token")
+    if scheme.lower() != "bearer" or not expected or not value:
+        return False
+    address = client_address(request)
+    if throttle is not None and not throttle.allowed(address):
+        retry = throttle.retry_after(address)
+        raise HTTPException(
+            429, f"too many wrong tokens; retry in {retry} s", headers={"Retry-After": str(retry)}
+        )
+    if hmac.compare_digest(value.strip().encode(), expected.encode()):
+        return True
+    if throttle is not None:
+        throttle.failed(address)
+    return False
+
+
+def authenticate(
+    request: Request, db: Session, settings: Any, token_throttle: Throttle | None = None
+) -> AdminPrincipal | None:
     """The admin principal of a request, or None (no valid bearer token or session cookie)."""
-    header = request.headers.get("authorization", "")
-    if header:
-        scheme, _, value = header.partition(" ")
-        expected = _secret(settings, "admin_token")
-        if scheme.lower() == "bearer" and expected and value:
-            if hmac.compare_digest(value.strip().encode(), expected.encode()):
-                return AdminPrincipal("token", None, None)
+    if request.headers.get("authorization", ""):
+        if check_token(request, settings, token_throttle):
+            return AdminPrincipal("token", None, None)
         return None  # a wrong Authorization header never falls back to a cookie
     token = request.cookies.get(ADMIN_COOKIE)
     if not token:
@@ -248,9 +269,12 @@ def end_session(db: Session, principal: AdminPrincipal) -> None:
     db.commit()
 
 
-async def require_admin(request: Request, db: DbDep, settings: SettingsDep) -> AdminPrincipal:
-    """Every /admin and /api/admin route depends on this: bearer token or valid session + CSRF."""
-    principal = authenticate(request, db, settings)
+async def require_admin(
+    request: Request, db: DbDep, settings: SettingsDep, services: ServicesDep
+) -> AdminPrincipal:
+    """Every /admin and /api/admin route depends on this: bearer token (throttled per address)
+    or valid session + CSRF."""
+    principal = authenticate(request, db, settings, services.token_throttle)
     if principal is None:
         raise _refuse(request)
     await check_csrf(request, principal)

@@ -1,14 +1,19 @@
-"""/admin pages: login, logout, dashboard, analysis, withdraw/delete forms (templates/admin/)."""
+"""/admin pages: login, logout, dashboard, analysis, withdraw/delete forms (templates/admin/).
+
+No page prints text taken from its URL: the login page's `?error=` is a key into LOGIN_MESSAGES,
+and the dashboard's message after a form comes in a signed, short-lived cookie (a flash) that
+only this server can have written.
+"""
 
 from __future__ import annotations
 
 import hmac
 import secrets
 from typing import Annotated
-from urllib.parse import quote
 
 from fastapi import APIRouter, Form, HTTPException, Query, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
+from itsdangerous import BadSignature, URLSafeTimedSerializer
 
 from server.admin import auth, service, store
 from server.admin.auth import AdminDep
@@ -21,15 +26,50 @@ router = APIRouter(prefix="/admin", tags=["admin pages"], include_in_schema=Fals
 # Routes that anonymous visitors must reach; the protection test exempts exactly these.
 PUBLIC_ROUTES = frozenset({("GET", "/admin/login"), ("POST", "/admin/login")})
 
+LOGIN_MESSAGES = {"wrong_password": "Wrong password."}
+FLASH_COOKIE = "pl_admin_flash"
+FLASH_MAX_AGE_S = 60
+
 POLICY_LABELS = {"mdp_s": "π1 MDP-s (A)", "mdp_b": "π2 MDP-b (B)", "pred_action": "π3 pOAMDP (C)"}
+
+
+def _flash_signer(services: ServicesDep) -> URLSafeTimedSerializer:
+    secret = services.settings.secret_key
+    assert secret is not None  # Settings fills it in
+    return URLSafeTimedSerializer(secret.get_secret_value(), salt="admin-flash")
+
+
+def _set_flash(response: Response, request: Request, services: ServicesDep, text: str) -> None:
+    response.set_cookie(
+        FLASH_COOKIE,
+        _flash_signer(services).dumps(text),
+        max_age=FLASH_MAX_AGE_S,
+        httponly=True,
+        samesite="strict",
+        secure=auth.is_https(request),
+        path="/admin",
+    )
+
+
+def _take_flash(request: Request, services: ServicesDep) -> str | None:
+    raw = request.cookies.get(FLASH_COOKIE)
+    if not raw:
+        return None
+    try:
+        text = _flash_signer(services).loads(raw, max_age=FLASH_MAX_AGE_S)
+    except BadSignature:  # forged, or older than a minute
+        return None
+    return text if isinstance(text, str) else None
 
 
 @router.get("/login", response_class=HTMLResponse)
 def login_page(request: Request, services: ServicesDep, error: str | None = None) -> Response:
-    """The login form (a double-submit token protects the form against login CSRF)."""
+    """The login form (a double-submit token protects the form against login CSRF); `error` is
+    a key of LOGIN_MESSAGES, never text to print."""
     token = secrets.token_urlsafe(24)
+    message = LOGIN_MESSAGES.get(error) if error else None
     resp = services.templates.TemplateResponse(
-        request, "admin/login.html", {"login_token": token, "error": error}
+        request, "admin/login.html", {"login_token": token, "error": message}
     )
     resp.set_cookie(
         auth.LOGIN_COOKIE,
@@ -54,21 +94,27 @@ def login(
     """Check the password (throttled per address), start a new session, set the cookie."""
     throttle = services.login_throttle
     address = auth.client_address(request)
-    if not throttle.allowed(address):
-        retry = throttle.retry_after(address)
-        raise HTTPException(
-            429, f"too many failed logins; retry in {retry} s", headers={"Retry-After": str(retry)}
-        )
     cookie = request.cookies.get(auth.LOGIN_COOKIE, "")
-    if not cookie or not login_token or not hmac.compare_digest(cookie, login_token):
-        raise HTTPException(403, "login form expired: reload the login page")
-    if not auth.verify_password(db, services.settings, password):
-        throttle.failed(address)
-        store.add_audit(db, f"address:{address}"[:100], "login_failed")
-        db.commit()
-        resp = login_page(request, services, error="Wrong password.")
-        resp.status_code = 401
-        return resp
+    # One attempt at a time per process: parallel guesses cannot all pass the check before
+    # the first failure is counted (the count itself is shared by every worker).
+    with throttle.serial:
+        if not throttle.allowed(address):
+            retry = throttle.retry_after(address)
+            raise HTTPException(
+                429,
+                f"too many failed logins; retry in {retry} s",
+                headers={"Retry-After": str(retry)},
+            )
+        if not cookie or not login_token or not hmac.compare_digest(cookie, login_token):
+            raise HTTPException(403, "login form expired: reload the login page")
+        if not auth.verify_password(db, services.settings, password):
+            db.commit()  # ends this session's write transaction: the throttle writes on its own
+            throttle.failed(address)
+            store.add_audit(db, f"address:{address}"[:100], "login_failed")
+            db.commit()
+            resp = login_page(request, services, error="wrong_password")
+            resp.status_code = 401
+            return resp
     token, row = auth.start_session(db, request)
     store.add_audit(db, f"admin-session:{row.id}", "login", detail=f"from {address}")
     db.commit()
@@ -93,16 +139,19 @@ def dashboard(
 ) -> Response:
     """Studies and participants, live (static/admin/dashboard.js polls /api/admin/status.json)."""
     data = service.status_data(db, services.runtime, None)
-    return services.templates.TemplateResponse(
+    resp = services.templates.TemplateResponse(
         request,
         "admin/dashboard.html",
         {
             "data": data,
             "csrf_token": principal.csrf_token or "",
             "audit": store.recent_audit(db, 20),
-            "message": request.query_params.get("message"),
+            "message": _take_flash(request, services),
         },
     )
+    if FLASH_COOKIE in request.cookies:
+        resp.delete_cookie(FLASH_COOKIE, path="/admin")
+    return resp
 
 
 @router.post("/participants/{action}")
@@ -110,6 +159,7 @@ def participant_action(
     request: Request,
     action: str,
     db: DbDep,
+    services: ServicesDep,
     principal: AdminDep,
     target_kind: Annotated[str, Form(max_length=20)],
     target_id: Annotated[str, Form(min_length=1, max_length=200)],
@@ -126,7 +176,9 @@ def participant_action(
     target = service.Target(**{target_kind: target_id.strip()}, reason=reason or None)
     result = service.apply_action(db, principal, action, target)
     n = len(result.get("withdrawn", result.get("deleted_sessions", [])))
-    return RedirectResponse(f"/admin?message={quote(f'{action}: {n} session(s)')}", status_code=303)
+    resp = RedirectResponse("/admin", status_code=303)
+    _set_flash(resp, request, services, f"{action}: {n} session(s)")
+    return resp
 
 
 @router.get("/analysis", response_class=HTMLResponse)

@@ -302,3 +302,26 @@ class HealthProbe(Base):
 
     id: Mapped[int] = mapped_column(primary_key=True)
     probed_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class AuthFailure(Base):
+    """A failed admin login or bearer token from one client address (server/admin/throttle.py:
+    kept for the throttle's 60 s window, then deleted)."""
+
+    __tablename__ = "auth_failures"
+    __table_args__ = (Index("ix_auth_failures_scope_address_at", "scope", "address", "at"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    scope: Mapped[str] = mapped_column(String(20))  # login | token
+    address: Mapped[str] = mapped_column(String(100))
+    at: Mapped[float] = mapped_column(Float)  # seconds since the epoch (time.time())
+
+
+class AuthLockout(Base):
+    """A client address locked out of admin logins (or tokens) until `until` (epoch seconds)."""
+
+    __tablename__ = "auth_lockouts"
+
+    scope: Mapped[str] = mapped_column(String(20), primary_key=True)
+    address: Mapped[str] = mapped_column(String(100), primary_key=True)
+    until: Mapped[float] = mapped_column(Float)

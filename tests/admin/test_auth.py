@@ -76,6 +76,8 @@ def test_every_admin_route_refuses_anonymous_and_participant(
             continue
         url = concrete(path)
         anon = new_client(admin_app)
+        # Each route sees a wrong token before the address is locked out (the 6th gets 429).
+        admin_app.state.services.token_throttle.reset()
         for who, c, headers in (
             ("anonymous", anon, {}),
             ("participant", participant, {}),
@@ -259,7 +261,7 @@ def test_login_throttled_after_five_failures(client: TestClient, admin_app: Fast
     assert 1 <= int(r.headers["retry-after"]) <= 60
     # The window moves: when the failures are older than 60 s, login works again.
     throttle: LoginThrottle = admin_app.state.services.login_throttle
-    throttle.storage.reset()
+    throttle.reset()
     assert attempt(ADMIN_PASSWORD).status_code == 303
 
 

@@ -21,7 +21,7 @@ from server.settings import ROOT, Settings
 
 SHORT = ROOT / "study_configs" / "short.toml"
 ADMIN_PASSWORD = "security-test-password-5f1c2a"
-ADMIN_TOKEN = "security-test-token-9b7e3d0c11"
+ADMIN_TOKEN = "security-test-token-9b7e3d0c11-4f8a2e6d"
 BEARER = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
 
 

@@ -26,7 +26,7 @@ def _env(tmp_path: Path, **extra: str) -> dict[str, str]:
     env.update(
         APP_DATABASE_URL=f"sqlite:///{tmp_path / 'db.sqlite3'}",
         APP_DATA_DIR=str(tmp_path),
-        APP_ADMIN_TOKEN="test-token-0123456789abcdef",
+        APP_ADMIN_TOKEN="test-token-0123456789abcdef0123456789",
         APP_SECRET_KEY="test-secret-0123456789abcdef0123456789",
         **extra,
     )
