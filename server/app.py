@@ -128,9 +128,11 @@ def _install_error_handlers(app: FastAPI) -> None:
         ]
         first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
         field = ".".join(str(p) for p in first["loc"] if p != "body") or "body"
-        return JSONResponse(
-            {"detail": errors, "message": f"{field}: {first['msg']}"}, status_code=422
-        )
+        message = f"{field}: {first['msg']}"
+        raw = exc.errors()[0] if errors else {}
+        if raw.get("type") == "json_invalid":  # loc is (body, offset): say what is wrong
+            message = f"body: {first['msg']}: {raw.get('ctx', {}).get('error', '')}"
+        return JSONResponse({"detail": errors, "message": message}, status_code=422)
 
 
 def freeze_startup_objects() -> None:

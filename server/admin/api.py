@@ -12,8 +12,9 @@ from server.admin import export, service
 from server.admin.auth import AdminDep
 from server.clock import utcnow
 from server.deps import DbDep, ReadDbDep, RuntimeDep, ServicesDep
+from server.jsonbody import StrictJsonRoute
 
-router = APIRouter(prefix="/api/admin", tags=["admin"])
+router = APIRouter(prefix="/api/admin", tags=["admin"], route_class=StrictJsonRoute)
 
 MEDIA = {"csv": "text/csv; charset=utf-8", "json": "application/json"}
 

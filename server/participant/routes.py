@@ -18,6 +18,7 @@ from server.db.models import ParticipantSession
 from server.db.writer import session_op
 from server.deps import ReadDbDep, RuntimeDep, ServicesDep
 from server.errors import StoreError, Unauthorized
+from server.jsonbody import StrictJsonRoute
 from server.participant import state, writes
 from server.participant.idempotency import Ack
 from server.participant.predictions import PredictionOp
@@ -32,7 +33,7 @@ from server.participant.schemas import (
 )
 from server.participant.sessions import participant_session
 
-router = APIRouter(prefix="/api", tags=["participant"])
+router = APIRouter(prefix="/api", tags=["participant"], route_class=StrictJsonRoute)
 
 COOKIE_NAME = "pl_session"
 T = TypeVar("T")
@@ -92,7 +93,7 @@ PREDICTION_BODY = {
 @router.post("/predictions", openapi_extra={"requestBody": PREDICTION_BODY})
 async def post_prediction(request: Request, services: ServicesDep) -> JSONResponse:
     """One arrow-key prediction; a retry gets the original acknowledgement."""
-    body = parse_json_body(PredictionIn, await request.body())
+    body = parse_json_body(PredictionIn, await request.body(), request.headers.get("content-type"))
     token = request.cookies.get(COOKIE_NAME)
     if not token:
         raise Unauthorized.no_session()

@@ -21,6 +21,8 @@ from pydantic import (
     model_validator,
 )
 
+from server.jsonbody import refuse_repeated_keys, require_json_content_type
+
 _UNSTORABLE = re.compile("[\x00\ud800-\udfff]")
 
 
@@ -132,10 +134,15 @@ class FinalIn(Body):
 B = TypeVar("B", bound=Body)
 
 
-def parse_json_body(model: type[B], raw: bytes) -> B:
-    """`raw` parsed and validated in one pass; errors as FastAPI's own body errors (loc "body")."""
+def parse_json_body(model: type[B], raw: bytes, content_type: str | None = None) -> B:
+    """`raw` parsed and validated in one pass; errors as FastAPI's own body errors (loc "body").
+    As for FastAPI's body parameters, a body without a JSON Content-Type is refused, and so is
+    an object with a repeated key (server/jsonbody.py)."""
+    require_json_content_type(content_type)
     try:
-        return model.model_validate_json(raw)
+        body = model.model_validate_json(raw)
     except ValidationError as e:
         errors = [{**err, "loc": ("body", *err["loc"])} for err in e.errors(include_url=False)]
         raise RequestValidationError(errors) from None
+    refuse_repeated_keys(raw, len(body.model_fields_set))
+    return body

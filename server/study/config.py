@@ -25,6 +25,7 @@ from pydantic import (
 )
 
 from solver import (
+    GRID_TABLES,
     POLICY_NAMES,
     Grid,
     LayoutError,
@@ -270,7 +271,15 @@ def load_config(path: Path | str) -> LoadedConfig:
         raw = path.read_bytes()
     except OSError as e:
         raise ConfigError(path, "", f"cannot read the study config: {e.strerror}") from e
-    text = raw.decode("utf-8", errors="replace")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        # Refused, not replaced: a U+FFFD shown to participants is worse than a stopped start.
+        line = raw[: e.start].count(b"\n") + 1
+        column = e.start - (raw.rfind(b"\n", 0, e.start) + 1) + 1
+        raise ConfigError(
+            path, "", f"line {line}, column {column}: not UTF-8 (byte 0x{raw[e.start]:02x})"
+        ) from e
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -288,6 +297,13 @@ def load_config(path: Path | str) -> LoadedConfig:
             key, msg = f"{key}.{m.group(1)}" if key else m.group(1), m.group(2)
         raise ConfigError(path, key, f"{msg}{more}") from e
     study = config.study
+
+    # Every grid of the file is parsed, used by a phase or not: a typo in a maze kept for a
+    # later version is found now, not when that version starts.
+    for table in GRID_TABLES:
+        section = data.get(table, {})
+        for name in list(section) if isinstance(section, dict) else []:
+            _solver_call(path, config_grid, data, name)
 
     grids: dict[str, Grid] = {}
     for name in study.test_mazes:
