@@ -3,8 +3,9 @@ the solver version and a SHA-256 per file.
 
 Each stream opens its own database session (the request's session may be closed before a
 streamed body ends) and reads with yield_per, so memory stays flat whatever the study's size.
-CSV text cells that a spreadsheet would run as a formula (leading = + - @ tab CR) get a leading
-apostrophe; numbers and booleans are written as numbers/true/false, never escaped.
+CSV text cells that a spreadsheet could run as a formula get a leading apostrophe (CSV_CELL_RULE,
+also the last row of the codebook); validated identifiers are written unchanged; numbers and
+booleans are written as numbers/true/false, never escaped.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import csv
 import hashlib
 import io
 import json
+import re
+import unicodedata
 import zipfile
 from collections.abc import Callable, Iterable, Iterator
 from datetime import date, datetime
@@ -26,7 +29,6 @@ from server.study.registry import solver_version
 
 FLUSH_ROWS = 500
 SessionFactory = Callable[[], Session]
-FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r")
 
 # table -> column -> (type, unit, meaning). The codebook in the bundle is generated from this.
 CODEBOOK: dict[str, dict[str, tuple[str, str, str]]] = {
@@ -140,8 +142,54 @@ TABLES: dict[str, Callable[[Session], Iterator[dict[str, Any]]]] = {
 # ---- cell formatting ----------------------------------------------------------------------
 
 
-def csv_cell(value: Any) -> str | int | float:
-    """One CSV cell: numbers stay numbers, text is defused against formula injection."""
+# Where a free-text cell's first visible character could start a spreadsheet formula, the cell
+# gets a leading apostrophe (CSV_CELL_RULE). Identifiers that the server validated itself are
+# written unchanged: a participant id "-1cmd" is the id, not a formula (and only these characters
+# can be in it: no call, no DDE, nothing but arithmetic on names).
+FORMULA_STARTS = frozenset("=+-@")
+ENTRY_ID = re.compile(r"[A-Za-z0-9_.@:+\-]{1,200}")  # participant/pages.py: the link's ids
+UUID = re.compile(r"[0-9a-fA-F]{8}-[0-9a-fA-F]{4}-[0-9a-fA-F]{4}-[0-9a-fA-F]{4}-[0-9a-fA-F]{12}")
+CONFIG_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]{0,49}")  # study/config.py Name
+IDENTIFIER_COLUMNS: dict[str, re.Pattern[str]] = {
+    "participant_id": ENTRY_ID,
+    "prolific_pid": ENTRY_ID,
+    "prolific_study_id": ENTRY_ID,
+    "prolific_session_id": ENTRY_ID,
+    "session_id": UUID,
+    "client_id": UUID,
+    "maze": CONFIG_NAME,
+    "condition": CONFIG_NAME,
+    "robot_color": CONFIG_NAME,
+}
+CSV_CELL_RULE = (
+    "CSV text cells: a cell whose first visible character (after spaces, line breaks, tabs and "
+    "invisible characters such as U+200B, with full-width forms read as their ASCII twins, e.g. "
+    "U+FF1D as '=') is = + - or @, or that starts with a tab, a carriage return or an "
+    "apostrophe, is written with one leading apostrophe; remove one leading apostrophe to get "
+    "the text back. Identifier columns (" + ", ".join(IDENTIFIER_COLUMNS) + ") are written "
+    "unchanged when they have the form the server validated. The JSON exports hold every text "
+    "verbatim."
+)
+
+
+def _invisible(ch: str) -> bool:
+    return ch.isspace() or unicodedata.category(ch) in ("Cc", "Cf", "Zs", "Zl", "Zp")
+
+
+def needs_defusing(text: str) -> bool:
+    """Whether a spreadsheet could read `text` as a formula (or it starts with the apostrophe
+    that defusing adds, so that removing one apostrophe always gives the text back)."""
+    if text.startswith(("\t", "\r", "'")):
+        return True
+    for ch in text:
+        if not _invisible(ch):
+            return unicodedata.normalize("NFKC", ch)[:1] in FORMULA_STARTS
+    return False
+
+
+def csv_cell(value: Any, column: str | None = None) -> str | int | float:
+    """One CSV cell: numbers stay numbers, text is defused against formula injection
+    (CSV_CELL_RULE), an identifier of `column` that the server validated is left as it is."""
     if value is None:
         return ""
     if isinstance(value, bool):
@@ -153,7 +201,10 @@ def csv_cell(value: Any) -> str | int | float:
     if isinstance(value, date):
         return value.isoformat()
     text = str(value)
-    return "'" + text if text.startswith(FORMULA_PREFIXES) else text
+    pattern = IDENTIFIER_COLUMNS.get(column) if column is not None else None
+    if pattern is not None and pattern.fullmatch(text):
+        return text
+    return "'" + text if needs_defusing(text) else text
 
 
 def json_value(value: Any) -> Any:
@@ -178,7 +229,7 @@ def csv_chunks(rows: Iterable[dict[str, Any]], columns: list[str]) -> Iterator[b
     writer.writerow(columns)
     n = 0
     for row in rows:
-        writer.writerow([csv_cell(row.get(c)) for c in columns])
+        writer.writerow([csv_cell(row.get(c), c) for c in columns])
         n += 1
         if n % FLUSH_ROWS == 0:
             yield buf.getvalue().encode("utf-8")
@@ -216,6 +267,7 @@ def codebook_csv() -> bytes:
     for table, cols in CODEBOOK.items():
         for col, (typ, unit, meaning) in cols.items():
             w.writerow([f"{table}.csv", col, typ, unit, meaning])
+    w.writerow(["*.csv", "*", "note", "", CSV_CELL_RULE])
     return buf.getvalue().encode("utf-8")
 
 

@@ -106,7 +106,8 @@ def test_csv_and_json_counts_and_columns(client, populated: FastAPI) -> None:  #
 def test_formula_injection_escaped(client, populated: FastAPI) -> None:  # noqa: ANN001
     sessions = read_csv(client, "sessions")
     evil = [s for s in sessions if "evil" in s["participant_id"]]
-    assert evil and evil[0]["participant_id"] == "'-2+3@evil"
+    # An id the server validated at entry is the id, written unchanged (issue 11, item 7).
+    assert evil and evil[0]["participant_id"] == "-2+3@evil"
     js = client.get("/api/admin/export/sessions.json", headers=BEARER).json()
     assert any(s["participant_id"] == "-2+3@evil" for s in js)  # JSON keeps the raw text
     for text in ("=1+2", "+1", "-1", "@SUM(A1)", "\tx", "\rx"):
