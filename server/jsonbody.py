@@ -12,17 +12,12 @@ from __future__ import annotations
 
 import email.message
 import json
-import re
 from collections.abc import Callable, Coroutine
 from typing import Any
 
 from fastapi import Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.routing import APIRoute
-
-# Where a key may end: a closing quote, optional blanks, a colon. Inside a string a quote is
-# escaped but still matches, so this counts at least every key, never fewer.
-_KEY_END = re.compile(rb'"\s*:')
 
 
 class DuplicateKey(ValueError):
@@ -53,6 +48,8 @@ def loads_unique(raw: bytes | str) -> Any:
 def is_json_content_type(value: str | None) -> bool:
     if not value:
         return False
+    if value == "application/json":  # what every client of this API sends: no parsing
+        return True
     message = email.message.Message()
     message["content-type"] = value
     subtype = message.get_content_subtype()
@@ -82,7 +79,9 @@ def refuse_repeated_keys(raw: bytes, keys_seen: int) -> None:
     """For a body another parser has read: refuse a repeated key. `keys_seen`: the distinct keys
     that parser found (a flat object's fields); the full check runs only when the raw text may
     hold more keys than that."""
-    if len(_KEY_END.findall(raw)) > keys_seen:
+    # Every key is followed by one colon; colons inside strings only add to the count. So a
+    # body with no more colons than the keys its parser found cannot have repeated one.
+    if raw.count(b":") > keys_seen:
         try:
             loads_unique(raw)
         except json.JSONDecodeError as e:

@@ -12,6 +12,7 @@ from typing import Any
 
 import pytest
 from fastapi import FastAPI
+from fastapi.exceptions import RequestValidationError
 from sqlalchemy import func, select
 
 with warnings.catch_warnings():
@@ -19,6 +20,7 @@ with warnings.catch_warnings():
     from fastapi.testclient import TestClient
 
 from server.db.models import PageEvent, Prediction
+from server.jsonbody import refuse_repeated_keys
 from server.study.config import ConfigError, load_config
 from tests.security.conftest import BEARER, SHORT, participant, prediction_body
 
@@ -100,11 +102,14 @@ def test_a_key_given_twice_is_refused(app: FastAPI, client: TestClient) -> None:
     assert admin.status_code == 422 and "given twice" in admin.json()["message"]
 
 
-def test_a_repeated_look_alike_in_a_value_is_not_a_key(client: TestClient) -> None:
-    """The prediction route's fast check counts `":` also inside strings: such a body is
-    checked in full and accepted."""
-    event = {"client_id": str(uuid.uuid4()), "kind": "blur", "detail": 'a": b": c":'}
-    assert client.post("/api/events", json=event).status_code == 200
+def test_the_prediction_routes_key_check() -> None:
+    """refuse_repeated_keys counts colons as an upper bound on keys: one inside a string sends
+    the body to the full check, which accepts it; a repeated key is refused whatever the count."""
+    refuse_repeated_keys(b'{"a": "x:y", "b": 1}', 2)
+    with pytest.raises(RequestValidationError):
+        refuse_repeated_keys(b'{"a": 1, "a": 2}', 1)
+    with pytest.raises(RequestValidationError):
+        refuse_repeated_keys(b'{"a": {"b": 1, "b": 2}}', 1)
 
 
 def test_head_is_answered_as_get_without_a_body(app: FastAPI) -> None:
