@@ -12,6 +12,7 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
+import sqlalchemy.exc
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -19,12 +20,13 @@ from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 from starlette.concurrency import run_in_threadpool
 
-from server import middleware
+from server import health, middleware
 from server.admin import api as admin_api
 from server.admin import auth
 from server.admin import pages as admin_pages
-from server.admin.throttle import LoginThrottle
+from server.admin.throttle import make_throttles
 from server.db import engine as dbengine
+from server.db import faults
 from server.db.writer import CommitFailed, Writer
 from server.deps import Services
 from server.errors import FieldError, Incomplete, StoreError, TooManyRequests
@@ -107,7 +109,20 @@ def _install_error_handlers(app: FastAPI) -> None:
         return JSONResponse(
             {"detail": "not stored (database error): send it again"},
             status_code=503,
-            headers={"Cache-Control": "no-store"},
+            headers={"Cache-Control": "no-store", "Retry-After": "1"},
+        )
+
+    @app.exception_handler(sqlalchemy.exc.DBAPIError)
+    async def _database_error(_request: Request, exc: sqlalchemy.exc.DBAPIError) -> JSONResponse:
+        # A fault outside the writer (an admin write, a read): 503, the reason logged in one
+        # line (no statement, no parameters); anything else stays a 500 with its traceback.
+        if not faults.is_fault(exc):
+            raise exc
+        log.error("database fault: %s", faults.reason(exc))
+        return JSONResponse(
+            {"detail": "the database is unavailable: try again shortly"},
+            status_code=503,
+            headers={"Cache-Control": "no-store", "Retry-After": "1"},
         )
 
     @app.exception_handler(RequestValidationError)
@@ -118,9 +133,11 @@ def _install_error_handlers(app: FastAPI) -> None:
         ]
         first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
         field = ".".join(str(p) for p in first["loc"] if p != "body") or "body"
-        return JSONResponse(
-            {"detail": errors, "message": f"{field}: {first['msg']}"}, status_code=422
-        )
+        message = f"{field}: {first['msg']}"
+        raw = exc.errors()[0] if errors else {}
+        if raw.get("type") == "json_invalid":  # loc is (body, offset): say what is wrong
+            message = f"body: {first['msg']}: {raw.get('ctx', {}).get('error', '')}"
+        return JSONResponse({"detail": errors, "message": message}, status_code=422)
 
 
 def freeze_startup_objects() -> None:
@@ -138,6 +155,7 @@ def make_services(settings: Settings) -> Services:
         settings.database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms
     )
     write_sessions, read_sessions = dbengine.make_sessionmakers(engine)
+    login_throttle, token_throttle = make_throttles(engine, settings.rate_limit_storage)
     return Services(
         settings=settings,
         engine=engine,
@@ -147,7 +165,8 @@ def make_services(settings: Settings) -> Services:
         hot_cache=HotPathCache(),
         templates=Jinja2Templates(directory=str(settings.templates_dir)),
         asset_version=asset_version(settings.static_dir),
-        login_throttle=LoginThrottle(),
+        login_throttle=login_throttle,
+        token_throttle=token_throttle,
         links=Links(settings.secret_key.get_secret_value() if settings.secret_key else ""),
         entry_limiter=EntryLimiter(settings.entry_rate),
     )
@@ -188,5 +207,6 @@ def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
     app.include_router(participant_routes.router)
     app.include_router(admin_pages.router)
     app.include_router(admin_api.router)
-    middleware.install(app, debug=settings.debug)  # headers outermost, then the body limit
+    app.include_router(health.router)
+    middleware.install(app, debug=settings.debug, trusted_proxies=settings.trusted_proxy_list)
     return app

@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 from sqlalchemy.orm import sessionmaker as SessionMaker
 
 from server.admin.cache import AnalysisCache
-from server.admin.throttle import LoginThrottle
+from server.admin.throttle import Throttle
 from server.db.writer import Writer
 from server.participant.cache import HotPathCache
 from server.participant.entry_limit import EntryLimiter
@@ -39,7 +39,8 @@ class Services:
     hot_cache: HotPathCache
     templates: Jinja2Templates
     asset_version: str
-    login_throttle: LoginThrottle
+    login_throttle: Throttle  # failed admin logins per address (server/admin/throttle.py)
+    token_throttle: Throttle  # failed bearer tokens per address
     links: Links  # the entry and pilot tokens (server/participant/links.py)
     entry_limiter: EntryLimiter
     analysis_cache: AnalysisCache = field(default_factory=AnalysisCache)

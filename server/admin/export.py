@@ -7,7 +7,8 @@ streamed body ends), reads one snapshot (SQLite's transaction; REPEATABLE READ o
 the exclusion flags and the rows they flag come from the same data) with yield_per, so memory
 stays flat whatever the study's size; only the exclusion flags need one pass over a study's test
 responses first. Pilot sessions are left out unless include_pilot. CSV text cells that a
-spreadsheet would run as a formula (leading = + - @ tab CR) get a leading apostrophe; numbers and
+spreadsheet could run as a formula get a leading apostrophe (CSV_CELL_RULE, also the last row of
+the codebook); validated identifiers are written unchanged; numbers and
 booleans are written as numbers/true/false, never escaped.
 """
 
@@ -26,6 +27,7 @@ from sqlalchemy.orm import Session
 
 from server.admin import service, store, tables
 from server.analysis import pipeline, psychds
+from server.analysis.cells import CSV_CELL_RULE, csv_cell
 from server.analysis.codebook import CODEBOOK
 from server.clock import iso, utcnow
 from server.study.registry import solver_version
@@ -33,7 +35,6 @@ from server.study.runtime import StudyRuntime
 
 FLUSH_ROWS = 500
 SessionFactory = Callable[[], Session]
-FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r")
 
 __all__ = ["CODEBOOK", "TABLES", "csv_cell", "stream_bundle", "stream_table"]
 
@@ -50,22 +51,6 @@ FLAGGED = frozenset({"predictions", "sessions"})  # tables carrying excluded / e
 
 
 # ---- cell formatting ----------------------------------------------------------------------
-
-
-def csv_cell(value: Any) -> str | int | float:
-    """One CSV cell: numbers stay numbers, text is defused against formula injection."""
-    if value is None:
-        return ""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int | float):
-        return value
-    if isinstance(value, datetime):
-        return iso(value)
-    if isinstance(value, date):
-        return value.isoformat()
-    text = str(value)
-    return "'" + text if text.startswith(FORMULA_PREFIXES) else text
 
 
 def json_value(value: Any) -> Any:
@@ -125,7 +110,7 @@ def csv_chunks(rows: Iterable[dict[str, Any]], columns: list[str]) -> Iterator[b
     writer.writerow(columns)
     n = 0
     for row in rows:
-        writer.writerow([csv_cell(row.get(c)) for c in columns])
+        writer.writerow([csv_cell(row.get(c), c) for c in columns])
         n += 1
         if n % FLUSH_ROWS == 0:
             yield buf.getvalue().encode("utf-8")
@@ -168,6 +153,7 @@ def codebook_csv() -> bytes:
     for table, cols in CODEBOOK.items():
         for col, (typ, unit, meaning) in cols.items():
             w.writerow([table, psychds.data_file("*", table), col, typ, unit, meaning])
+    w.writerow(["*", "*_data.csv", "*", "note", "", CSV_CELL_RULE])
     return buf.getvalue().encode("utf-8")
 
 

@@ -18,12 +18,12 @@ from pathlib import Path
 from typing import Any
 
 from server.analysis import psychds
+from server.analysis.cells import csv_text
 from server.analysis.codebook import column_types
 from server.analysis.dataset import Dataset, Row
 from server.study.config import ConfigError, load_config
 from server.study.runtime import StudyRuntime, build_runtime, solve_all
 
-FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r")
 TABLE_FIELDS = {
     "sessions": "sessions",
     "trajectories": "trajectories",
@@ -82,8 +82,8 @@ def parse_cell(text: str, typ: str) -> Any:
         if text not in ("true", "false"):
             raise ValueError(f"not a boolean: {text!r}")
         return text == "true"
-    if typ == "string" and text.startswith("'") and text[1:].startswith(FORMULA_PREFIXES):
-        return text[1:]
+    if typ == "string":
+        return csv_text(text)
     return text
 
 

@@ -141,17 +141,19 @@ def test_exclusions_pilots_and_exports(app: FastAPI) -> None:
     r = browser.post("/admin/exclusions", follow_redirects=False,
                      data={"csrf_token": csrf, "action": "exclude", "session_id": "nope",
                            "reason": "typo"})  # fmt: skip
-    assert r.status_code == 303 and "error=" in r.headers["location"]
+    # the message travels in the flash cookie, never in the URL (no reflected text)
+    assert r.status_code == 303 and "error" not in r.headers["location"]
     page_html = browser.get(r.headers["location"]).text
     assert "no session with id" in page_html and 'data-testid="exclusion-error"' in page_html
     r = browser.post("/admin/exclusions", follow_redirects=False,
                      data={"csrf_token": csrf, "action": "exclude", "session_id": second,
                            "reason": ""})  # fmt: skip
-    assert "error=" in r.headers["location"]
+    assert "give the session id and a reason" in browser.get(r.headers["location"]).text
     r = browser.post("/admin/exclusions", follow_redirects=False,
                      data={"csrf_token": csrf, "action": "exclude", "session_id": second,
                            "reason": "left the room"})  # fmt: skip
-    assert "message=" in r.headers["location"]
+    page_html = browser.get(r.headers["location"]).text
+    assert 'data-testid="message"' in page_html and 'data-testid="exclusion-error"' not in page_html
     status = c.get("/api/admin/status.json", headers=BEARER).json()
     mine = next(s for s in status["sessions"] if s["session_id"] == second)
     assert mine["manual_exclusion"]["reason"] == "left the room"
