@@ -63,7 +63,8 @@ class Study:
         assert entry.status_code == 200, entry.text
         assert self.client.post("/api/consent", json={}).status_code == 200
         trials = self.client.get("/api/session").json()["trials"]
-        self.steps = [(t, s) for t in trials for s in range(len(t["actions"]))]
+        # steps in order: moves are revealed one at a time, so count them, do not read them
+        self.steps = [(t, s) for t in trials for s in range(t["steps"])]
 
     def next_body(self) -> dict[str, Any]:
         trial, step = self.steps.pop(0)
@@ -73,9 +74,11 @@ class Study:
         return self.client.post("/api/predictions", json=body)
 
     def enter(self) -> Any:
-        return TestClient(self.app, raise_server_exceptions=False).get(
-            "/", params={"participant": f"new-{uuid.uuid4().hex[:8]}"}
-        )
+        """A new participant's entry and consent: the consent is the entry's first write."""
+        client = TestClient(self.app, raise_server_exceptions=False)
+        page = client.get("/", params={"participant": f"new-{uuid.uuid4().hex[:8]}"})
+        assert page.status_code == 200, page.text
+        return client.post("/api/consent", json={})
 
     def stored(self, client_ids: list[str]) -> int:
         services = self.app.state.services
