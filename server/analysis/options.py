@@ -60,5 +60,3 @@ def config_analysis(config_text: str) -> AnalysisSection:
         return AnalysisSection.model_validate(tomllib.loads(config_text).get("analysis", {}))
     except (tomllib.TOMLDecodeError, ValidationError, AttributeError):
         return AnalysisSection()
-
-

@@ -1,5 +1,6 @@
 """An analysis dict as files: every table as CSV rows and every figure as SVG (what
-`python -m server.analysis BUNDLE --out DIR` writes)."""
+`python -m server.analysis BUNDLE --out DIR` writes, and what the analysis page's downloads
+serve, so the two give the same files)."""
 
 from __future__ import annotations
 
@@ -10,17 +11,26 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from server.analysis.charts import questionnaire_chart
-from server.analysis.heatmaps import KINDS, render_heatmap
+from server.analysis.charts import maze_chart, questionnaire_chart
+from server.analysis.heatmaps import KINDS, heatmap_title, render_heatmap
+from server.analysis.labels import condition_labels, label_of
 
 Rows = list[dict[str, Any]]
 
 
 def tables(result: Mapping[str, Any]) -> dict[str, Rows]:
     """name -> rows: Table 1, the exclusions and the rules, heatmap cells, questionnaire,
-    rankings (orderings and scores)."""
+    rankings (orderings and scores), demographics. Rows naming a condition carry its label."""
+    labels = condition_labels(result)
+
+    def labelled(rows: Any) -> Rows:
+        return [
+            {**r, "label": label_of(labels, str(r["policy"]))} if "policy" in r else dict(r)
+            for r in rows
+        ]
+
     out: dict[str, Rows] = {
-        "table1": list(result["table1"]),
+        "table1": labelled(result["table1"]),
         "exclusions": list(result["participants"]["excluded"]),
         "exclusion_rules": [
             {
@@ -32,13 +42,15 @@ def tables(result: Mapping[str, Any]) -> dict[str, Rows]:
             }
             for r in result["participants"]["rules"]
         ],
-        "questionnaire": list(result["questionnaire"]),
-        "heatmap_cells": [
+        "questionnaire": labelled(result["questionnaire"]),
+        "heatmap_cells": labelled(
             {"maze": hm["maze"], "policy": hm["policy"], "cell": name, **cell}
             for hm in result["heatmaps"]
             for name, cell in hm["cells"].items()
-        ],
+        ),
     }
+    if "demographics" in result:
+        out["demographics"] = demographics_rows(result["demographics"])
     for which, rk in result["rankings"].items():
         out[f"rankings_{which}_orderings"] = list(rk["orderings"])
         out[f"rankings_{which}_scores"] = [
@@ -48,18 +60,41 @@ def tables(result: Mapping[str, Any]) -> dict[str, Rows]:
 
 
 def figures(result: Mapping[str, Any]) -> dict[str, str]:
-    """name -> SVG text: every heatmap (maze x policy x kind) and the questionnaire chart."""
+    """name -> SVG text: every heatmap (maze x condition x kind), the per-maze error and RT
+    graphs and the questionnaire chart."""
+    labels = condition_labels(result)
     out: dict[str, str] = {}
     layouts = result.get("layouts", {})
     for hm in result["heatmaps"]:
         rows = layouts.get(hm["maze"], [])
-        for kind, (_, label) in KINDS.items():
-            name = f"heatmap_{hm['maze']}_{hm['policy']}_{kind}"
-            out[name] = str(
-                render_heatmap(rows, hm, kind, title=f"{hm['maze']} {hm['policy']}: {label}")
-            )
-    out["questionnaire"] = str(questionnaire_chart(result["questionnaire"]))
+        label = label_of(labels, str(hm["policy"]))
+        for kind in KINDS:
+            name = heatmap_name(hm["maze"], hm["policy"], kind)
+            title = heatmap_title(str(hm["maze"]), label, kind)
+            out[name] = str(render_heatmap(rows, hm, kind, title=title))
+    out["errors_per_maze"] = str(maze_chart(result["table1"], "err_h", labels))
+    out["rt_per_maze"] = str(maze_chart(result["table1"], "rt_ms", labels))
+    out["questionnaire"] = str(questionnaire_chart(result["questionnaire"], labels=labels))
     return out
+
+
+def heatmap_name(maze: str, policy: str, kind: str) -> str:
+    return f"heatmap_{maze}_{policy}_{kind}"
+
+
+def demographics_rows(summary: Mapping[str, Any]) -> Rows:
+    """One row per population (all, included) and measure: n, each gender's count, age."""
+    rows: Rows = []
+    for population, s in summary.items():
+        rows.append({"population": population, "measure": "n", "value": s["n"]})
+        for gender, count in s["genders"].items():
+            rows.append({"population": population, "measure": f"gender:{gender}", "value": count})
+        for key in ("n", "mean", "sd", "min", "max"):
+            rows.append({"population": population, "measure": f"age_{key}", "value": s["age"][key]})
+        rows.append(
+            {"population": population, "measure": "age_declined", "value": s["age_declined"]}
+        )
+    return rows
 
 
 def csv_text(rows: Rows) -> str:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from server.analysis.dataset import AnalysisRows, Dataset, Row, analysis_rows, included_rows
+from server.analysis.demographics import demographics
 from server.analysis.exclusions import (
     EventRow,
     Exclusions,
@@ -83,8 +84,10 @@ def analyze(
     manual: Mapping[str, ManualState] | None = None,
     events: Iterable[EventRow] = (),
     sections: Sequence[tuple[str, ExtraSection]] | None = None,
+    finals: Sequence[Row] = (),
 ) -> dict[str, Any]:
-    """Apply the exclusion rules, then Table 1, heatmap cells, questionnaire, rankings, extras."""
+    """Apply the exclusion rules, then Table 1, heatmap cells, questionnaire, rankings,
+    demographics, extras."""
     participant_ids = dict(participant_ids or {})
     for t in trajectories:
         participant_ids.setdefault(t.session_id, t.participant_id)
@@ -97,6 +100,7 @@ def analyze(
         included, questionnaires, rankings, excl, model, mazes, goals, starts, options
     )
     result["participants"] = participants_section(test, included, excl)
+    result["demographics"] = demographics(finals, {t.session_id for t in included})
     context = ExtrasContext(
         model=model,
         options=options,
@@ -187,6 +191,7 @@ def run(
         manual=rows.manual,
         events=events,
         sections=sections,
+        finals=rows.finals,
     )
     result["participants"]["in_scope"] = len(rows.sessions)
     result["participants"]["left_out"] = rows.left_out

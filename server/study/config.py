@@ -139,6 +139,8 @@ class StudySection(_Strict):
     # completed ones ("completed"), or completed + in progress seen within abandon_after_minutes.
     order_balance: Literal["all", "completed", "completed_or_active"] = "completed_or_active"
     abandon_after_minutes: int = Field(60, ge=1, le=100_000)
+    # The recruitment target the dashboard shows progress against (completed sessions); unset: none.
+    max_participants: int | None = Field(None, ge=1, le=1_000_000)
     test_mazes: list[Name]
     fixed_positions: dict[str, int] = {}  # maze -> 1-based position in every block
     bias_sampling: Literal["uniform", "balanced"] = "balanced"
