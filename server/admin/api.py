@@ -1,16 +1,18 @@
-"""/api/admin/...: live status, analysis, exports, withdraw/delete, manual exclusions (admin
-session or bearer token). Routes only: each parses, calls server/admin/service.py or export.py,
-and answers."""
+"""/api/admin/...: live status, the sessions list and one session, analysis (with its tables as
+CSV and figures as SVG), exports, withdraw/delete, manual exclusions (admin session or bearer
+token). Routes only: each parses, calls a service (service.py, sessions.py, participant_view.py)
+or export.py, and answers."""
 
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Query
-from fastapi.responses import StreamingResponse
+from fastapi import APIRouter, HTTPException, Query
+from fastapi.responses import Response, StreamingResponse
 
-from server.admin import export, service
+from server.admin import export, participant_view, service, sessions
 from server.admin.auth import AdminDep
+from server.analysis import outputs
 from server.clock import utcnow
 from server.deps import DbDep, ReadDbDep, RuntimeDep, ServicesDep
 
@@ -44,6 +46,70 @@ def analysis_json(
     """The analysis of the current study: exclusions, Table 1, heatmap cells, questionnaire,
     rankings (query parameters override the config's [analysis] defaults)."""
     return service.run_analysis(db, runtime, service.analysis_options(runtime, query))
+
+
+@router.get("/sessions.json")
+def sessions_list(
+    db: ReadDbDep,
+    runtime: RuntimeDep,
+    principal: AdminDep,
+    query: Annotated[sessions.SessionQuery, Query()],
+) -> dict[str, Any]:
+    """Sessions filtered (status, pilot, exclusion rule, start date, condition order, quality
+    flag, id text), sorted and paged, each with its status data and the rules excluding it."""
+    return sessions.list_sessions(db, runtime, query)
+
+
+@router.get("/sessions/{session_id}.json")
+def session_detail(
+    session_id: str, db: ReadDbDep, runtime: RuntimeDep, principal: AdminDep
+) -> dict[str, Any]:
+    """One session: assignment, every trial with layout, path, predictions and page events on
+    its time line, questionnaires, final answers, exclusion status."""
+    detail = participant_view.session_detail(db, runtime, session_id[:64])
+    if detail is None:
+        raise HTTPException(404, f"no session with id {session_id[:64]!r}")
+    return detail
+
+
+@router.get("/analysis/tables/{name}.csv")
+def analysis_table(
+    name: str,
+    db: ReadDbDep,
+    runtime: RuntimeDep,
+    principal: AdminDep,
+    query: Annotated[service.AnalysisQuery, Query()],
+) -> Response:
+    """One table of the analysis as CSV, the file `python -m server.analysis --out` writes."""
+    result = service.run_analysis(db, runtime, service.analysis_options(runtime, query))
+    table = outputs.tables(result).get(name)
+    if table is None:
+        raise HTTPException(404, f"no analysis table named {name!r}")
+    return Response(
+        outputs.csv_text(table),
+        media_type=MEDIA["csv"],
+        headers={"Content-Disposition": f'attachment; filename="{name}.csv"'},
+    )
+
+
+@router.get("/analysis/figures/{name}.svg")
+def analysis_figure(
+    name: str,
+    db: ReadDbDep,
+    runtime: RuntimeDep,
+    principal: AdminDep,
+    query: Annotated[service.AnalysisQuery, Query()],
+) -> Response:
+    """One figure of the analysis as SVG, the file `python -m server.analysis --out` writes."""
+    result = service.run_analysis(db, runtime, service.analysis_options(runtime, query))
+    svg = outputs.figures(result).get(name)
+    if svg is None:
+        raise HTTPException(404, f"no analysis figure named {name!r}")
+    return Response(
+        svg,
+        media_type="image/svg+xml",
+        headers={"Content-Disposition": f'attachment; filename="{name}.svg"'},
+    )
 
 
 @router.post("/participants/exclude")

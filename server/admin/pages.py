@@ -1,4 +1,7 @@
-"""/admin pages: login, logout, dashboard, analysis, withdraw/delete forms (templates/admin/)."""
+"""/admin pages: login, logout, the dashboard, find-a-session, and the forms (withdraw, delete,
+exclude/include) that go back to the page they came from with the error shown beside the form
+(templates/admin/). The sessions and participant pages are session_pages.py, the analysis page
+analysis_page.py; their routers are included here."""
 
 from __future__ import annotations
 
@@ -11,18 +14,17 @@ from fastapi import APIRouter, Form, HTTPException, Query, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from pydantic import ValidationError
 
-from server.admin import auth, service, store
+from server.admin import analysis_page, auth, service, session_pages, store
 from server.admin.auth import AdminDep
-from server.analysis.charts import questionnaire_chart
-from server.analysis.heatmaps import KINDS, render_heatmap
-from server.deps import DbDep, ReadDbDep, RuntimeDep, ServicesDep
+from server.admin.forms import ReturnTo, back, form_outcome
+from server.deps import DbDep, ReadDbDep, ServicesDep
 
 router = APIRouter(prefix="/admin", tags=["admin pages"], include_in_schema=False)
+router.include_router(session_pages.router)
+router.include_router(analysis_page.router)
 
 # Routes that anonymous visitors must reach; the protection test exempts exactly these.
 PUBLIC_ROUTES = frozenset({("GET", "/admin/login"), ("POST", "/admin/login")})
-
-POLICY_LABELS = {"mdp_s": "π1 MDP-s (A)", "mdp_b": "π2 MDP-b (B)", "pred_action": "π3 pOAMDP (C)"}
 
 
 @router.get("/login", response_class=HTMLResponse)
@@ -96,19 +98,58 @@ def dashboard(
     principal: AdminDep,
     include: Annotated[service.Include | None, Query()] = None,
 ) -> Response:
-    """Studies and participants, live (static/admin/dashboard.js polls /api/admin/status.json)."""
-    data = service.status_data(db, services.runtime, None, include == "pilot")
+    """The study at a glance: target and progress, completions over time, totals per status and
+    policy order, the latest sessions (static/admin/dashboard.js refreshes /admin/live)."""
+    data = service.dashboard_data(db, services.runtime, include == "pilot")
     return services.templates.TemplateResponse(
         request,
         "admin/dashboard.html",
         {
             "data": data,
             "csrf_token": principal.csrf_token or "",
-            "audit": store.recent_audit(db, 20),
-            "message": request.query_params.get("message"),
-            "error": request.query_params.get("error"),
+            "audit": service.audit_rows(db, 20),
+            **form_outcome(request),
         },
     )
+
+
+@router.get("/live", response_class=HTMLResponse)
+def dashboard_live(
+    request: Request,
+    db: ReadDbDep,
+    services: ServicesDep,
+    principal: AdminDep,
+    include: Annotated[service.Include | None, Query()] = None,
+) -> Response:
+    """The dashboard's live parts as an HTML fragment: the page swaps in only what changed."""
+    data = service.dashboard_data(db, services.runtime, include == "pilot")
+    return services.templates.TemplateResponse(
+        request, "admin/_dashboard_live.html", {"data": data}
+    )
+
+
+@router.get("/find")
+def find_session(
+    db: ReadDbDep,
+    principal: AdminDep,
+    id: Annotated[str, Query(max_length=200)] = "",
+) -> Response:
+    """Go to a session by session, participant or Prolific id: its page when exactly one session
+    matches, the sessions list when several do, else back to the dashboard's form with the
+    error."""
+    wanted = id.strip()
+    if not wanted:
+        return back("dashboard", "", "find", error="give a session, participant or Prolific id")
+    found = (
+        store.find_sessions(db, session_id=wanted)
+        or store.find_sessions(db, participant_id=wanted)
+        or store.find_sessions(db, prolific_pid=wanted)
+    )
+    if not found:
+        return back("dashboard", "", "find", error=f"no session or participant with id {wanted!r}")
+    if len(found) == 1:
+        return RedirectResponse(f"/admin/sessions/{quote(found[0].public_id, safe='')}", 303)
+    return RedirectResponse(f"/admin/sessions?{urlencode({'q': wanted, 'pilot': 'include'})}", 303)
 
 
 @router.post("/exclusions")
@@ -118,93 +159,56 @@ def exclusion_action(
     action: Annotated[str, Form(max_length=10)],
     session_id: Annotated[str, Form(max_length=64)] = "",
     reason: Annotated[str, Form(max_length=500)] = "",
+    return_to: Annotated[ReturnTo, Form()] = "dashboard",
 ) -> Response:
-    """Exclude or include a session from the dashboard form (CSRF-checked); back to the
-    dashboard with a message, or the error shown beside the form."""
-    back = "/admin?{}={}#exclusions"
+    """Exclude or include a session from a form (CSRF-checked); back to its page with a message,
+    or the error shown beside the form."""
+    sid = session_id.strip()
     if action not in ("exclude", "include"):
-        return RedirectResponse(back.format("error", quote("unknown action")), status_code=303)
+        return back(return_to, sid, "exclusions", error="unknown action")
     act: Literal["exclude", "include"] = "exclude" if action == "exclude" else "include"
     try:
         target = service.ExclusionTarget(session_id=session_id, reason=reason)
         result = service.set_manual_exclusion(db, principal, act, target)
     except ValidationError:
-        msg = "give the session id and a reason"
-        return RedirectResponse(back.format("error", quote(msg)), status_code=303)
+        return back(return_to, sid, "exclusions", error="give the session id and a reason")
     except HTTPException as e:
-        return RedirectResponse(back.format("error", quote(str(e.detail))), status_code=303)
+        return back(return_to, sid, "exclusions", error=str(e.detail))
     msg = f"{action}: session {result['session_id']} ({result['reason']})"
-    return RedirectResponse(back.format("message", quote(msg)), status_code=303)
+    return back(return_to, sid, "exclusions", message=msg)
 
 
 @router.post("/participants/{action}")
 def participant_action(
-    request: Request,
     action: str,
     db: DbDep,
     principal: AdminDep,
     target_kind: Annotated[str, Form(max_length=20)],
-    target_id: Annotated[str, Form(min_length=1, max_length=200)],
+    target_id: Annotated[str, Form(max_length=200)] = "",
     confirm: Annotated[str, Form(max_length=10)] = "",
     reason: Annotated[str, Form(max_length=500)] = "",
+    return_to: Annotated[ReturnTo, Form()] = "dashboard",
 ) -> Response:
-    """Withdraw or delete from the dashboard form (CSRF-checked); redirects back with a message."""
+    """Withdraw or delete from a form (CSRF-checked); back to its page with a message, or the
+    error beside the form (a mistyped id never leaves the page for a raw error)."""
     if action not in ("withdraw", "delete"):
         raise HTTPException(404, "unknown action")
+    wanted = target_id.strip()
+    sid = wanted if target_kind == "session_id" else ""
     if target_kind not in ("session_id", "participant_id", "prolific_pid"):
-        raise HTTPException(422, "target_kind: session_id, participant_id or prolific_pid")
+        return back(return_to, sid, action, error="choose which kind of id this is")
+    if not wanted:
+        return back(return_to, sid, action, error="give the id")
     if action == "delete" and confirm != "yes":
-        raise HTTPException(422, "deleting needs the confirmation box ticked")
-    target = service.Target(**{target_kind: target_id.strip()}, reason=reason or None)
-    result = service.apply_action(db, principal, action, target)
+        return back(return_to, sid, action, error="deleting needs the confirmation box ticked")
+    target = service.Target(**{target_kind: wanted}, reason=reason or None)
+    try:
+        result = service.apply_action(db, principal, action, target)
+    except HTTPException as e:
+        kind = target_kind.replace("_", " ").replace("pid", "id")
+        detail = f"no session with {kind} {wanted!r}" if e.status_code == 404 else str(e.detail)
+        return back(return_to, sid, action, error=detail)
     n = len(result.get("withdrawn", result.get("deleted_sessions", [])))
-    return RedirectResponse(f"/admin?message={quote(f'{action}: {n} session(s)')}", status_code=303)
-
-
-@router.get("/analysis", response_class=HTMLResponse)
-def analysis_page(
-    request: Request,
-    db: ReadDbDep,
-    runtime: RuntimeDep,
-    services: ServicesDep,
-    principal: AdminDep,
-    query: Annotated[service.AnalysisQuery, Query()],
-) -> Response:
-    """Exclusion rules (switchable), Table 1, heatmaps (error, RT, reflex, model error),
-    questionnaire chart, ranking tables."""
-    options = service.analysis_options(runtime, query)
-    result = service.run_analysis(db, runtime, options)
-    layouts = result["layouts"]
-    heatmaps = []
-    for hm in result["heatmaps"]:
-        rows = layouts.get(hm["maze"], [])
-        svgs = [
-            render_heatmap(rows, hm, kind, title=f"{hm['maze']} {hm['policy']}: {KINDS[kind][1]}")
-            for kind in ("error", "model", "rt", "reflex")
-        ]
-        heatmaps.append(
-            {
-                "maze": hm["maze"],
-                "policy": hm["policy"],
-                "participants": hm["participants"],
-                "svgs": svgs,
-            }
-        )
-    return services.templates.TemplateResponse(
-        request,
-        "admin/analysis.html",
-        {
-            "result": result,
-            "options": options,
-            "labels": POLICY_LABELS,
-            "heatmaps": heatmaps,
-            "chart": questionnaire_chart(result["questionnaire"]),
-            "query_string": urlencode(
-                {
-                    k: str(v).lower() if isinstance(v, bool) else v
-                    for k, v in query.model_dump(exclude_none=True).items()
-                }
-            ),
-            "csrf_token": principal.csrf_token or "",
-        },
-    )
+    if action == "delete":
+        return_to = "dashboard"  # the session's page is gone with it
+    return back(return_to, sid, action, message=f"{action}: {n} session(s)")

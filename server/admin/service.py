@@ -18,13 +18,15 @@ from sqlalchemy.orm import Session
 from server.admin import store
 from server.admin.auth import AdminPrincipal
 from server.analysis import AnalysisOptions, pipeline, quality_flags
+from server.analysis.charts import completions_chart
+from server.analysis.labels import DEFAULT_LABELS, order_label
 from server.analysis.options import (
     AnalysisQuery,
     Include,
     config_analysis,
     options_from_config,
 )
-from server.clock import iso, iso_or_none, utcnow
+from server.clock import as_utc, iso, iso_or_none, utcnow
 from server.db.models import SessionStatus
 from server.study.runtime import StudyRuntime
 
@@ -38,6 +40,19 @@ def is_abandoned(last_seen: datetime | None, now: datetime, minutes: int) -> boo
 
 def analysis_options(runtime: StudyRuntime, query: AnalysisQuery | None = None) -> AnalysisOptions:
     return options_from_config(runtime.config.analysis, query)
+
+
+def condition_labels(runtime: StudyRuntime) -> dict[str, str]:
+    """Block policy -> its one label: the config's `[conditions.NAME] label` when the study
+    declares one, else the paper's (MDP-s / MDP-b / pOAMDP), else the name itself."""
+    extra = runtime.config.model_extra or {}
+    declared = extra.get("conditions", {})
+    out: dict[str, str] = {}
+    for name in runtime.policies:
+        table = declared.get(name) if isinstance(declared, dict) else None
+        label = table.get("label") if isinstance(table, dict) else None
+        out[name] = str(label) if label else DEFAULT_LABELS.get(name, name)
+    return out
 
 
 def run_analysis(db: Session, runtime: StudyRuntime, options: AnalysisOptions) -> dict[str, Any]:
@@ -90,6 +105,7 @@ def status_data(
                 "total": s["total"],
                 "started_at": iso_or_none(s["started_at"]),
                 "last_seen_at": iso_or_none(s["last_seen_at"]),
+                "completed_at": iso_or_none(s["completed_at"]),
                 "mean_rt_ms": f.get("mean_rt_ms"),
                 "longest_reflex_run": f.get("longest_reflex_run", 0),
                 "blur_count": s["blur_count"],
@@ -126,6 +142,60 @@ def status_data(
         ],
         "sessions": out_sessions,
     }
+
+
+RECENT_SESSIONS = 10
+
+
+def dashboard_data(db: Session, runtime: StudyRuntime, include_pilot: bool) -> dict[str, Any]:
+    """The dashboard at a glance: status_data, the recruitment target and progress (completed
+    sessions of the current study, pilots not counted), completions over time, the most
+    recently active sessions."""
+    data = status_data(db, runtime, None, include_pilot)
+    current = f"{runtime.config_id} ({runtime.content_hash[:8]})"
+    completed = [
+        datetime.fromisoformat(s["completed_at"])
+        for s in data["sessions"]
+        if s["status"] == SessionStatus.COMPLETED
+        and s["completed_at"]
+        and s["study"] == current
+        and (include_pilot or not s["pilot"])
+    ]
+    started = [
+        datetime.fromisoformat(s["started_at"])
+        for s in data["sessions"]
+        if s["started_at"] and s["study"] == current
+    ]
+    target = runtime.config.study.max_participants
+    recent = sorted(data["sessions"], key=lambda s: s["last_seen_at"] or "", reverse=True)[
+        :RECENT_SESSIONS
+    ]
+    now = datetime.fromisoformat(data["now"])
+    labels = condition_labels(runtime)
+    return {
+        **data,
+        "orders": [{**o, "label": order_label(o["order"], labels)} for o in data["orders"]],
+        "labels": labels,
+        "target": target,
+        "completed_current": len(completed),
+        "progress_percent": (min(100.0, 100.0 * len(completed) / target) if target else None),
+        "completions_chart": completions_chart(completed, min(started, default=now), now, target),
+        "recent": recent,
+    }
+
+
+def audit_rows(db: Session, limit: int = 20) -> list[dict[str, Any]]:
+    """The latest audit records, their times as UTC ISO text."""
+    return [
+        {
+            "at": iso_or_none(as_utc(a.at)),
+            "actor": a.actor,
+            "action": a.action,
+            "target": a.target,
+            "detail": a.detail,
+        }
+        for a in store.recent_audit(db, limit)
+    ]
 
 
 class ExclusionTarget(BaseModel):

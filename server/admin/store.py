@@ -8,6 +8,7 @@ Routes call these functions only; they never build queries themselves.
 from __future__ import annotations
 
 from collections import defaultdict
+from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
@@ -259,3 +260,152 @@ def load_analysis_rows(
     dataset = load_dataset(db, config_id, content_hash, "")
     rows, _ = analysis_rows(dataset, config_id, content_hash, AnalysisOptions())
     return rows.trajectories, rows.questionnaires, rows.rankings, rows.participant_ids
+
+
+def exclusion_dataset(db: Session, config_id: str, content_hash: str, config_text: str) -> Dataset:
+    """The rows the exclusion rules read, and only those columns: the sessions list evaluates the
+    rules on every refresh, and the full Dataset (every exported column) costs several times
+    more to build. Same row shapes as tables.load_dataset, so the same rules give the same
+    verdicts."""
+    pk = study_pk(db, config_id, content_hash)
+    if pk is None:
+        return Dataset(config_text=config_text)
+    kw: dict[str, Any] = {"study_pk": pk, "include_pilot": True}
+    trajectories = [
+        {
+            "session_id": sid,
+            "phase": "test",
+            "block": block,
+            "maze_position": pos,
+            "maze": maze,
+            "policy": policy,
+            "bias_order": bias,
+            "moves": len(actions),
+        }
+        for sid, block, pos, maze, policy, bias, actions in db.execute(
+            select(
+                ParticipantSession.public_id,
+                Trial.block,
+                Trial.maze_position,
+                Trial.maze,
+                Trial.policy,
+                Trial.bias_order,
+                Trial.actions,
+            )
+            .join(ParticipantSession, Trial.session_id == ParticipantSession.id)
+            .join(Participant, ParticipantSession.participant_id == Participant.id)
+            .where(Participant.study_id == pk, Trial.phase == "test")
+        )
+    ]
+    q = (
+        select(
+            ParticipantSession.public_id,
+            Trial.block,
+            Trial.maze_position,
+            Prediction.step,
+            Prediction.cell,
+            Prediction.correct,
+            Prediction.rt_ms,
+            Prediction.received_at,
+        )
+        .join(Trial, Prediction.trajectory_id == Trial.id)
+        .join(ParticipantSession, Prediction.session_id == ParticipantSession.id)
+        .join(Participant, ParticipantSession.participant_id == Participant.id)
+        .where(Participant.study_id == pk, Trial.phase == "test")
+    )
+    predictions = [
+        {
+            "session_id": sid,
+            "block": block,
+            "maze_position": pos,
+            "step": step,
+            "cell": cell,
+            "correct": correct,
+            "rt_ms": tables.ms(rt),
+            "received_at": as_utc(at),
+        }
+        for sid, block, pos, step, cell, correct, rt, at in db.execute(
+            q.execution_options(yield_per=tables.YIELD_PER)
+        )
+    ]
+    return Dataset(
+        config_text=config_text,
+        sessions=list(tables.iter_sessions(db, **kw)),
+        trajectories=trajectories,
+        predictions=predictions,
+        events=list(tables.iter_events(db, **kw)),
+        exclusions=list(tables.iter_exclusions(db, **kw)),
+    )
+
+
+# ---- one session, for the participant page -------------------------------------------------------
+
+
+@dataclass
+class SessionRecord:
+    """Every stored row of one session."""
+
+    session: ParticipantSession
+    participant: Participant
+    study: Study
+    assignment: Assignment | None
+    trials: list[Trial]
+    predictions: list[Prediction]
+    events: list[PageEvent]
+    questionnaires: list[QuestionnaireResponse]
+    final: FinalQuestionnaire | None
+    manual_log: list[ManualExclusion]
+
+
+def session_record(db: Session, public_id: str) -> SessionRecord | None:
+    """One session by its public id, with all its rows in presentation order; None if unknown."""
+    row = db.execute(
+        select(ParticipantSession, Participant, Study)
+        .join(Participant, ParticipantSession.participant_id == Participant.id)
+        .join(Study, Participant.study_id == Study.id)
+        .where(ParticipantSession.public_id == public_id)
+    ).first()
+    if row is None:
+        return None
+    sess, part, study = row
+    pk = sess.id
+    return SessionRecord(
+        session=sess,
+        participant=part,
+        study=study,
+        assignment=db.get(Assignment, pk),
+        trials=list(
+            db.scalars(
+                select(Trial)
+                .where(Trial.session_id == pk)
+                .order_by(Trial.block, Trial.maze_position)
+            )
+        ),
+        predictions=list(
+            db.scalars(
+                select(Prediction)
+                .where(Prediction.session_id == pk)
+                .order_by(Prediction.trajectory_id, Prediction.step)
+            )
+        ),
+        events=list(
+            db.scalars(select(PageEvent).where(PageEvent.session_id == pk).order_by(PageEvent.id))
+        ),
+        questionnaires=list(
+            db.scalars(
+                select(QuestionnaireResponse)
+                .where(QuestionnaireResponse.session_id == pk)
+                .order_by(QuestionnaireResponse.block)
+            )
+        ),
+        final=db.scalars(
+            select(FinalQuestionnaire).where(FinalQuestionnaire.session_id == pk)
+        ).first(),
+        manual_log=list(
+            db.scalars(
+                select(ManualExclusion)
+                .where(ManualExclusion.session_id == pk)
+                .order_by(ManualExclusion.id)
+            )
+        ),
+    )

@@ -49,3 +49,11 @@ def fill_of(conditions: Sequence[str], name: str) -> str:
 def marker_of(conditions: Sequence[str], name: str) -> str:
     i = list(conditions).index(name) if name in conditions else len(conditions)
     return MARKERS[i % len(MARKERS)]
+
+
+def order_label(order: str, labels: Mapping[str, str]) -> str:
+    """A condition order as stored ("mdp_s>mdp_b>pred_action") in labels: "MDP-s › MDP-b ›
+    pOAMDP"."""
+    if not order or order == "(none)":
+        return "–"
+    return " › ".join(label_of(labels, p) for p in order.split(">"))

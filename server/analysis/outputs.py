@@ -14,6 +14,7 @@ from typing import Any
 from server.analysis.charts import maze_chart, questionnaire_chart
 from server.analysis.heatmaps import KINDS, heatmap_title, render_heatmap
 from server.analysis.labels import condition_labels, label_of
+from server.analysis.result_tables import section_tables
 
 Rows = list[dict[str, Any]]
 
@@ -51,6 +52,7 @@ def tables(result: Mapping[str, Any]) -> dict[str, Rows]:
     }
     if "demographics" in result:
         out["demographics"] = demographics_rows(result["demographics"])
+    out.update(section_tables(result, labels))
     for which, rk in result["rankings"].items():
         out[f"rankings_{which}_orderings"] = list(rk["orderings"])
         out[f"rankings_{which}_scores"] = [

@@ -210,11 +210,27 @@ def exclusion_flags(
 ) -> dict[str, list[str]]:
     """session_id -> the rules that exclude it (empty: included), for the exports' flags; over
     the given test mazes, by default every test maze in the data."""
+    entries = exclusion_entries(dataset, config_id, content_hash, options, mazes)
+    return {sid: [e["rule"] for e in found] for sid, found in entries.items()}
+
+
+def exclusion_entries(
+    dataset: Dataset,
+    config_id: str,
+    content_hash: str,
+    options: AnalysisOptions,
+    mazes: Sequence[str] | None = None,
+) -> dict[str, list[dict[str, Any]]]:
+    """session_id (every session in scope) -> its participants.excluded entries (rule, reason,
+    numbers): what the sessions list and the participant page show."""
     rows, events = analysis_rows(dataset, config_id, content_hash, options)
     test = [t for t in rows.trajectories if mazes is None or t.maze in mazes]
     mark_hidden_steps(test, events)
     excl = evaluate(test, rows.manual, options, rows.participant_ids)
-    return {sid: excl.rules_of(sid) for sid in rows.sessions}
+    out: dict[str, list[dict[str, Any]]] = {sid: [] for sid in rows.sessions}
+    for e in excl.entries:
+        out.setdefault(e["session_id"], []).append(e)
+    return out
 
 
 __all__ = [
@@ -223,6 +239,7 @@ __all__ = [
     "ExtraSection",
     "ExtrasContext",
     "analyze",
+    "exclusion_entries",
     "exclusion_flags",
     "extras",
     "run",

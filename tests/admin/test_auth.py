@@ -104,10 +104,19 @@ def test_every_admin_route_refuses_anonymous_and_participant(
 
 
 def test_bearer_token_reaches_every_get_route(client: TestClient, admin_app: FastAPI) -> None:
+    # Path parameters get real values: a session that exists, a table and a figure that do.
+    participant = new_client(admin_app)
+    assert participant.get("/", params={"participant": "walker"}).status_code == 200
+    sid = client.get("/api/admin/status.json", headers=BEARER).json()["sessions"][0]["session_id"]
+    values = {
+        "/api/admin/analysis/tables/{name}.csv": "table1",
+        "/api/admin/analysis/figures/{name}.svg": "questionnaire",
+    }
     for method, path in admin_routes(admin_app):
         if method != "GET" or (method, path) in PUBLIC_ROUTES:
             continue
-        r = client.get(concrete(path), headers=BEARER)
+        url = re.sub(r"\{[^}]+\}", values.get(path, sid), path)
+        r = client.get(url, headers=BEARER)
         assert r.status_code == 200, f"{path}: {r.status_code} {r.text[:200]}"
 
 
