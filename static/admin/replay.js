@@ -278,17 +278,19 @@ class Replay {
     this.trail.setAttribute("points", path.map(([x, y]) => `${x},${y}`).join(" "));
     this.robot.setAttribute("cx", here[0]);
     this.robot.setAttribute("cy", here[1]);
-    const arrow = (line, action, length) => {
+    // The robot's move (solid) and the key pressed (dashed), side by side when they agree.
+    const arrow = (line, action, length, shift) => {
       const d = DELTA[action];
       if (!d) { line.setAttribute("visibility", "hidden"); return; }
+      const [ox, oy] = [-d[1] * shift, d[0] * shift];
       line.setAttribute("visibility", "visible");
-      line.setAttribute("x1", here[0] + d[0] * (CELL / 2 - 4));
-      line.setAttribute("y1", here[1] + d[1] * (CELL / 2 - 4));
-      line.setAttribute("x2", here[0] + d[0] * length);
-      line.setAttribute("y2", here[1] + d[1] * length);
+      line.setAttribute("x1", here[0] + d[0] * (CELL / 2 - 4) + ox);
+      line.setAttribute("y1", here[1] + d[1] * (CELL / 2 - 4) + oy);
+      line.setAttribute("x2", here[0] + d[0] * length + ox);
+      line.setAttribute("y2", here[1] + d[1] * length + oy);
     };
-    arrow(this.moveArrow, k < t.moves ? t.actions[k] : null, CELL);
-    arrow(this.keyArrow, s ? s.predicted_action : null, CELL * 0.85);
+    arrow(this.moveArrow, k < t.moves ? t.actions[k] : null, CELL, -3);
+    arrow(this.keyArrow, s ? s.predicted_action : null, CELL * 0.85, 3);
     this.keyArrow.setAttribute("stroke", s && !s.correct ? "#c62828" : "#1a7f37");
     // Every wrong prediction so far, marked in its cell.
     this.marks.replaceChildren();
