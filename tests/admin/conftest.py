@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import re
+import sqlite3
 import threading
 import time
 import warnings
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -112,3 +114,105 @@ def live_app(tmp_path: Path) -> Callable[..., ThreadServer]:
         return ThreadServer(create_app(make_settings(tmp_path, config, **kw)))
 
     return make
+
+
+# ---- one live study and one Chromium per browser-test module ------------------------------------
+
+
+@dataclass
+class LiveStudy:
+    """A started server on its own SQLite file, with simulated participants already through."""
+
+    server: ThreadServer
+    db_path: Path
+    report: Any  # server.simulate.SimulationReport
+
+    @property
+    def base_url(self) -> str:
+        return self.server.base_url
+
+    def query(self, sql: str, params: tuple[Any, ...] = ()) -> list[sqlite3.Row]:
+        conn = sqlite3.connect(self.db_path, timeout=10)
+        conn.row_factory = sqlite3.Row
+        try:
+            return list(conn.execute(sql, params))
+        finally:
+            conn.close()
+
+
+TARGET = 10  # the module study's study.max_participants
+
+
+@pytest.fixture(scope="module")
+def live_study(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveStudy]:
+    """short.toml with a recruitment target, 5 simulated participants (the paper's model
+    observer). Simulated before any browser starts: sync Playwright holds the event loop."""
+    from server import simulate
+
+    tmp = tmp_path_factory.mktemp("live-study")
+    config = tmp / "short-target.toml"
+    text = SHORT.read_text(encoding="utf-8")
+    config.write_text(
+        text.replace('id = "short-v1"', f'id = "short-target-v1"\nmax_participants = {TARGET}'),
+        encoding="utf-8",
+    )
+    with ThreadServer(create_app(make_settings(tmp, config))) as server:
+        report = simulate.run(server.base_url, 5, observer="model", seed=3, timeout_s=300)
+        assert report.completed == 5, [p.error for p in report.participants if not p.ok][:3]
+        yield LiveStudy(server, tmp / "admin.sqlite3", report)
+
+
+@pytest.fixture(scope="module")
+def admin_browser(
+    live_study: LiveStudy, chromium_path: str, chromium_args: list[str]
+) -> Iterator[Any]:
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError as exc:  # pragma: no cover - dev dependency
+        pytest.skip(f"chromium unavailable: playwright not installed ({exc})")
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium_path, args=chromium_args)
+        try:
+            yield browser
+        finally:
+            browser.close()
+
+
+@pytest.fixture
+def admin_page(admin_browser: Any, live_study: LiveStudy) -> Iterator[Any]:
+    """A logged-in page at 1280 x 900 whose uncaught errors, CSP refusals and failed requests
+    (the favicon probe aside) are collected in page.problems."""
+    context = admin_browser.new_context(
+        viewport={"width": 1280, "height": 900}, accept_downloads=True
+    )
+    context.set_default_timeout(15_000)
+    page = context.new_page()
+    problems: list[str] = []
+    page.on("pageerror", lambda e: problems.append(str(e)))
+    page.on(
+        "console",
+        lambda m: (
+            problems.append(m.text)
+            if m.type == "error" and "Content Security Policy" in m.text
+            else None
+        ),
+    )
+    page.on(
+        "response",
+        lambda r: (
+            problems.append(f"{r.status} {r.url}")
+            if r.status >= 400
+            and not r.url.endswith("/favicon.ico")
+            and r.request.resource_type != "document"
+            else None
+        ),
+    )
+    page.problems = problems
+    page.goto(f"{live_study.base_url}/admin/login")
+    page.fill("[data-testid=admin-password]", ADMIN_PASSWORD)
+    page.click("[data-testid=admin-login]")
+    page.wait_for_url(f"{live_study.base_url}/admin")
+    try:
+        yield page
+    finally:
+        context.close()
