@@ -79,7 +79,7 @@ def analysis_page(
     """The analysis of the current study, for reading, with every figure as SVG and PNG and every
     table as CSV."""
     options = service.analysis_options(runtime, query)
-    result = service.run_analysis(db, runtime, options)
+    result = service.run_analysis(db, runtime, options, services.analysis_cache)
     return services.templates.TemplateResponse(
         request,
         "admin/analysis.html",

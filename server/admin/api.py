@@ -40,33 +40,40 @@ def status(
 def analysis_json(
     db: ReadDbDep,
     runtime: RuntimeDep,
+    services: ServicesDep,
     principal: AdminDep,
     query: Annotated[service.AnalysisQuery, Query()],
 ) -> dict[str, Any]:
     """The analysis of the current study: exclusions, Table 1, heatmap cells, questionnaire,
     rankings (query parameters override the config's [analysis] defaults)."""
-    return service.run_analysis(db, runtime, service.analysis_options(runtime, query))
+    options = service.analysis_options(runtime, query)
+    return service.run_analysis(db, runtime, options, services.analysis_cache)
 
 
 @router.get("/sessions.json")
 def sessions_list(
     db: ReadDbDep,
     runtime: RuntimeDep,
+    services: ServicesDep,
     principal: AdminDep,
     query: Annotated[sessions.SessionQuery, Query()],
 ) -> dict[str, Any]:
     """Sessions filtered (status, pilot, exclusion rule, start date, condition order, quality
     flag, id text), sorted and paged, each with its status data and the rules excluding it."""
-    return sessions.list_sessions(db, runtime, query)
+    return sessions.list_sessions(db, runtime, query, services.analysis_cache)
 
 
 @router.get("/sessions/{session_id}.json")
 def session_detail(
-    session_id: str, db: ReadDbDep, runtime: RuntimeDep, principal: AdminDep
+    session_id: str,
+    db: ReadDbDep,
+    runtime: RuntimeDep,
+    services: ServicesDep,
+    principal: AdminDep,
 ) -> dict[str, Any]:
     """One session: assignment, every trial with layout, path, predictions and page events on
     its time line, questionnaires, final answers, exclusion status."""
-    detail = participant_view.session_detail(db, runtime, session_id[:64])
+    detail = participant_view.session_detail(db, runtime, session_id[:64], services.analysis_cache)
     if detail is None:
         raise HTTPException(404, f"no session with id {session_id[:64]!r}")
     return detail
@@ -77,11 +84,13 @@ def analysis_table(
     name: str,
     db: ReadDbDep,
     runtime: RuntimeDep,
+    services: ServicesDep,
     principal: AdminDep,
     query: Annotated[service.AnalysisQuery, Query()],
 ) -> Response:
     """One table of the analysis as CSV, the file `python -m server.analysis --out` writes."""
-    result = service.run_analysis(db, runtime, service.analysis_options(runtime, query))
+    options = service.analysis_options(runtime, query)
+    result = service.run_analysis(db, runtime, options, services.analysis_cache)
     table = outputs.tables(result).get(name)
     if table is None:
         raise HTTPException(404, f"no analysis table named {name!r}")
@@ -97,11 +106,13 @@ def analysis_figure(
     name: str,
     db: ReadDbDep,
     runtime: RuntimeDep,
+    services: ServicesDep,
     principal: AdminDep,
     query: Annotated[service.AnalysisQuery, Query()],
 ) -> Response:
     """One figure of the analysis as SVG, the file `python -m server.analysis --out` writes."""
-    result = service.run_analysis(db, runtime, service.analysis_options(runtime, query))
+    options = service.analysis_options(runtime, query)
+    result = service.run_analysis(db, runtime, options, services.analysis_cache)
     svg = outputs.figures(result).get(name)
     if svg is None:
         raise HTTPException(404, f"no analysis figure named {name!r}")

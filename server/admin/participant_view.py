@@ -21,6 +21,7 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from server.admin import service, sessions, store
+from server.admin.cache import AnalysisCache
 from server.clock import as_utc, iso_or_none, utcnow
 from server.db.models import PageEvent, Prediction, SessionStatus
 from server.study.runtime import StudyRuntime
@@ -137,7 +138,9 @@ def _event_row(e: PageEvent) -> dict[str, Any]:
     }
 
 
-def session_detail(db: Session, runtime: StudyRuntime, session_id: str) -> dict[str, Any] | None:
+def session_detail(
+    db: Session, runtime: StudyRuntime, session_id: str, cache: AnalysisCache | None = None
+) -> dict[str, Any] | None:
     """Everything stored about one session, None if no session has this id."""
     record = store.session_record(db, session_id)
     if record is None:
@@ -197,7 +200,9 @@ def session_detail(db: Session, runtime: StudyRuntime, session_id: str) -> dict[
         runtime.config_id,
         runtime.content_hash,
     )
-    entries = sessions.session_exclusions(db, runtime).get(sess.public_id) if current else None
+    entries = (
+        sessions.session_exclusions(db, runtime, cache).get(sess.public_id) if current else None
+    )
     latest = record.manual_log[-1] if record.manual_log else None
     colors = dict(zip(a.robot_colors, a.policy_order, strict=False)) if a else {}
     return {

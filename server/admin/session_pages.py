@@ -71,9 +71,11 @@ def _parse(request: Request) -> tuple[sessions.SessionQuery, str | None]:
         return sessions.SessionQuery(), f"{where}: {err['msg'].removeprefix('Value error, ')}"
 
 
-def _context(request: Request, db: Any, runtime: Any, principal: Any) -> dict[str, Any]:
+def _context(
+    request: Request, db: Any, runtime: Any, principal: Any, services: Any
+) -> dict[str, Any]:
     query, error = _parse(request)
-    listing = sessions.list_sessions(db, runtime, query)
+    listing = sessions.list_sessions(db, runtime, query, services.analysis_cache)
     return {
         "listing": listing,
         "q": query,
@@ -81,8 +83,7 @@ def _context(request: Request, db: Any, runtime: Any, principal: Any) -> dict[st
         "choices": FILTER_CHOICES,
         "columns": COLUMNS,
         "orders": [
-            (o, order_label(o, service.condition_labels(runtime)))
-            for o in listing["orders"]
+            (o, order_label(o, service.condition_labels(runtime))) for o in listing["orders"]
         ],
         "csrf_token": principal.csrf_token or "",
     }
@@ -95,7 +96,7 @@ def sessions_page(
     """Every session, filtered (status, pilot, exclusion rule, start date, condition order,
     quality flags, an id), sorted and paged; the URL holds the state."""
     return services.templates.TemplateResponse(
-        request, "admin/sessions.html", _context(request, db, runtime, principal)
+        request, "admin/sessions.html", _context(request, db, runtime, principal, services)
     )
 
 
@@ -105,7 +106,7 @@ def sessions_rows(
 ) -> Response:
     """The sessions list's table body, pager and counts as an HTML fragment (the refresh)."""
     return services.templates.TemplateResponse(
-        request, "admin/_session_fragment.html", _context(request, db, runtime, principal)
+        request, "admin/_session_fragment.html", _context(request, db, runtime, principal, services)
     )
 
 
@@ -121,7 +122,7 @@ def participant_page(
     """One participant's session: assignment, each trajectory replayed step by step
     (static/admin/replay.js reads /api/admin/sessions/{id}.json), questionnaires, final
     answers, exclusion status, withdraw and exclude forms."""
-    detail = participant_view.session_detail(db, runtime, session_id[:64])
+    detail = participant_view.session_detail(db, runtime, session_id[:64], services.analysis_cache)
     context = {
         "s": detail,
         "wanted": session_id[:64],

@@ -17,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_vali
 from sqlalchemy.orm import Session
 
 from server.admin import service, store
+from server.admin.cache import AnalysisCache
 from server.analysis import pipeline
 from server.analysis.exclusions import RULES
 from server.analysis.labels import order_label
@@ -77,16 +78,32 @@ class SessionQuery(BaseModel):
         return {k: str(v) for k, v in values.items() if v is not None and v != defaults.get(k)}
 
 
-def session_exclusions(db: Session, runtime: StudyRuntime) -> dict[str, list[dict[str, Any]]]:
+def session_exclusions(
+    db: Session, runtime: StudyRuntime, cache: AnalysisCache | None = None
+) -> dict[str, list[dict[str, Any]]]:
     """session_id -> the exclusion entries (rule, reason) the analysis's default rules give, for
-    every session the analysis judges (the current study, no pilot, not withdrawn)."""
-    dataset = store.exclusion_dataset(
-        db, runtime.config_id, runtime.content_hash, runtime.config_text
-    )
+    every session the analysis judges (the current study, no pilot, not withdrawn); with
+    `cache`, evaluated once per data fingerprint (the list refreshes every few seconds)."""
     options = service.analysis_options(runtime)
-    return pipeline.exclusion_entries(
-        dataset, runtime.config_id, runtime.content_hash, options, runtime.test_mazes
+
+    def compute() -> dict[str, Any]:
+        dataset = store.exclusion_dataset(
+            db, runtime.config_id, runtime.content_hash, runtime.config_text
+        )
+        return pipeline.exclusion_entries(
+            dataset, runtime.config_id, runtime.content_hash, options, runtime.test_mazes
+        )
+
+    if cache is None:
+        return compute()
+    key = (
+        "exclusions",
+        runtime.study_id,
+        runtime.content_hash,
+        options,
+        store.data_fingerprint(db),
     )
+    return cache.get_or_compute(key, compute)
 
 
 def _day_start(d: date) -> datetime:
@@ -132,10 +149,12 @@ def _sort_value(s: dict[str, Any], key: str) -> Any:
     return s[key]
 
 
-def list_sessions(db: Session, runtime: StudyRuntime, q: SessionQuery) -> dict[str, Any]:
+def list_sessions(
+    db: Session, runtime: StudyRuntime, q: SessionQuery, cache: AnalysisCache | None = None
+) -> dict[str, Any]:
     """`GET /api/admin/sessions.json`: the matching sessions, sorted and paged, with counts."""
     data = service.status_data(db, runtime, None, include_pilot=q.pilot != "exclude")
-    exclusions = session_exclusions(db, runtime)
+    exclusions = session_exclusions(db, runtime, cache)
     labels = service.condition_labels(runtime)
     rows = []
     for s in data["sessions"]:

@@ -244,6 +244,36 @@ def manual_exclusions_in_force(db: Session) -> dict[int, ManualExclusion]:
 # ---- analysis rows ------------------------------------------------------------------------------
 
 
+def data_fingerprint(db: Session) -> tuple[Any, ...]:
+    """What changes whenever a row the analysis reads is added, changed or deleted: per table its
+    row count and largest id, and the sessions per status (completion and withdrawal update a
+    session row in place). Equal fingerprints mean an analysis may be served from the cache."""
+    parts: list[Any] = []
+    for model in (
+        Prediction,
+        Trial,
+        QuestionnaireResponse,
+        FinalQuestionnaire,
+        PageEvent,
+        ManualExclusion,
+        ParticipantSession,
+        Study,
+    ):
+        parts.append(tuple(db.execute(select(func.count(), func.max(model.id))).one()))
+    parts.append(
+        tuple(
+            sorted(
+                db.execute(
+                    select(ParticipantSession.status, func.count()).group_by(
+                        ParticipantSession.status
+                    )
+                ).all()
+            )
+        )
+    )
+    return tuple(parts)
+
+
 def load_dataset(db: Session, config_id: str, content_hash: str, config_text: str) -> Dataset:
     """The Dataset of one study (empty when the study has no row yet)."""
     pk = study_pk(db, config_id, content_hash)

@@ -12,8 +12,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-# The paper's names of its three policies (pi_mdps, pi_mdpb, pi^A_pred).
-DEFAULT_LABELS: dict[str, str] = {"mdp_s": "MDP-s", "mdp_b": "MDP-b", "pred_action": "pOAMDP"}
+# The paper's names of its policies (pi_mdps, pi_mdpb, pi^A_pred), the solver's one list.
+from solver import DEFAULT_LABELS
 
 # (fill, marker) per condition position: greys far apart in lightness (print and colour-blind
 # safe), each drawn with a black outline; a marker shape tells the conditions apart in point charts.

@@ -14,6 +14,7 @@ from typing import Any
 from server.analysis.charts import maze_chart, questionnaire_chart
 from server.analysis.heatmaps import KINDS, heatmap_title, render_heatmap
 from server.analysis.labels import condition_labels, label_of
+from server.analysis.observer_figure import observer_models_svg
 from server.analysis.result_tables import section_tables
 
 Rows = list[dict[str, Any]]
@@ -77,6 +78,9 @@ def figures(result: Mapping[str, Any]) -> dict[str, str]:
     out["errors_per_maze"] = str(maze_chart(result["table1"], "err_h", labels))
     out["rt_per_maze"] = str(maze_chart(result["table1"], "rt_ms", labels))
     out["questionnaire"] = str(questionnaire_chart(result["questionnaire"], labels=labels))
+    observers = result.get("observer_models")
+    if isinstance(observers, Mapping) and observers.get("participants"):
+        out["observer_models"] = observer_models_svg(observers)
     return out
 
 

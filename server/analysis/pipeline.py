@@ -10,9 +10,9 @@ Everything from the Dataset on is pure: no database, no web, no clock but the ge
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from server.analysis.context import ExtrasContext
 from server.analysis.dataset import AnalysisRows, Dataset, Row, analysis_rows, included_rows
 from server.analysis.demographics import demographics
 from server.analysis.exclusions import (
@@ -34,31 +34,25 @@ from server.analysis.paper import (
     ranking_tables,
     table1,
 )
+from server.analysis.sections import observer_models_section, statistics_section
 from server.clock import iso, utcnow
 
 if TYPE_CHECKING:
     from server.study.runtime import StudyRuntime
 
 
-@dataclass(frozen=True)
-class ExtrasContext:
-    """What an extra section may read beside the included-rows table."""
-
-    model: ModelProvider | None  # the solved study (StudyRuntime: .solutions, .grids, ...)
-    options: AnalysisOptions
-    mazes: tuple[str, ...]
-    policies: tuple[str, ...]
-    result: Mapping[str, Any]  # the paper's part of the analysis, already computed
-
-
 # An extra section: a pure function of the included test-phase predictions (dataset.py
 # `included_rows`: session_id, participant_id, condition/policy, bias_order, maze, block,
 # maze_position, step, cell, robot_action, previous_robot_action, predicted_action, correct,
 # rt_ms, first_step) and the context, whose JSON-ready result goes into the analysis under its
-# name. server/analysis/statistics.py and observers.py plug in here:
-#     EXTRA_SECTIONS = (("statistics", statistics.analyze), ("observer_models", observers.fit))
+# name: server/analysis/sections.py (statistics, observer models).
 ExtraSection = Callable[[list[Row], ExtrasContext], Any]
-EXTRA_SECTIONS: tuple[tuple[str, ExtraSection], ...] = ()
+
+
+EXTRA_SECTIONS: tuple[tuple[str, ExtraSection], ...] = (
+    ("statistics", statistics_section),
+    ("observer_models", observer_models_section),
+)
 
 
 def extras(
@@ -67,7 +61,8 @@ def extras(
     sections: Sequence[tuple[str, ExtraSection]] | None = None,
 ) -> dict[str, Any]:
     """Every extra section over the included rows: {name: result}."""
-    return {name: fn(included, context) for name, fn in (sections or EXTRA_SECTIONS)}
+    chosen = EXTRA_SECTIONS if sections is None else sections
+    return {name: fn(included, context) for name, fn in chosen}
 
 
 def analyze(
@@ -107,6 +102,7 @@ def analyze(
         mazes=tuple(mazes),
         policies=TABLE_POLICIES,
         result=result,
+        starts=dict(starts),
     )
     result.update(
         extras(included_rows(included, {t.session_id for t in included}), context, sections)

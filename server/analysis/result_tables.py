@@ -41,7 +41,9 @@ def rank_test_rows(stats: Mapping[str, Any]) -> Rows:
                         "test": test,
                         "n": r.get("n"),
                         "statistic": r.get("statistic"),
+                        "df": r.get("df"),
                         "p": r.get("p"),
+                        "kendall_w": r.get("kendall_w"),
                         "error": r.get("error"),
                     }
                 )
@@ -96,7 +98,9 @@ def mixed_model_rows(stats: Mapping[str, Any], labels: Mapping[str, str]) -> Row
                     "ratio": c.get("odds_ratio", c.get("ratio")),
                     "ratio_ci_low": c.get("odds_ratio_ci_low", c.get("ratio_ci_low")),
                     "ratio_ci_high": c.get("odds_ratio_ci_high", c.get("ratio_ci_high")),
+                    "p": c.get("p"),
                     "n_obs": fit.get("n_obs"),
+                    "error": fit.get("error"),
                 }
             )
     return rows
