@@ -91,11 +91,11 @@ def analysis_table(
     """One table of the analysis as CSV, the file `python -m server.analysis --out` writes."""
     options = service.analysis_options(runtime, query)
     result = service.run_analysis(db, runtime, options, services.analysis_cache)
-    table = outputs.tables(result).get(name)
+    table = outputs.table_csv(result, name)
     if table is None:
         raise HTTPException(404, f"no analysis table named {name!r}")
     return Response(
-        outputs.csv_text(table),
+        table,
         media_type=MEDIA["csv"],
         headers={"Content-Disposition": f'attachment; filename="{name}.csv"'},
     )

@@ -103,6 +103,12 @@ def demographics_rows(summary: Mapping[str, Any]) -> Rows:
     return rows
 
 
+def table_csv(result: Mapping[str, Any], name: str) -> str | None:
+    """One table of the analysis as CSV text (the file --out writes), None if there is none."""
+    rows = tables(result).get(name)
+    return None if rows is None else csv_text(rows)
+
+
 def csv_text(rows: Rows) -> str:
     columns: list[str] = []
     for row in rows:

@@ -152,6 +152,7 @@ def test_sessions_list_keeps_its_state(admin_page: Any, live_study: LiveStudy) -
     # sort by mean RT, ascending: the header link, no reload
     page.click("a[data-sort=mean_rt_ms]")
     page.wait_for_url("**sort=mean_rt_ms**")
+    page.wait_for_selector("th[aria-sort=descending] a[data-sort=mean_rt_ms]")
     page.click("a[data-sort=mean_rt_ms]")
     page.wait_for_url("**dir=asc**")
     page.wait_for_function(

@@ -46,15 +46,18 @@ def test_out_writes_every_table_and_figure(bundle: Path, tmp_path: Path, capsys)
     assert main([str(bundle), "--out", str(out)]) == 0
     result = json.loads((out / "analysis.json").read_text())
     svgs = sorted((out / "figures").glob("*.svg"))
-    # 3 policies x 2 mazes x 4 kinds of heatmap + the per-maze error and RT graphs + the
-    # questionnaire chart
-    assert len(svgs) == 3 * 2 * 4 + 3
+    # 3 policies x 2 mazes x 4 kinds of heatmap + the per-maze error and RT graphs, the
+    # questionnaire chart and the observer-model figure
+    assert len(svgs) == 3 * 2 * 4 + 4
     for svg in svgs:
         assert svg.read_text().startswith("<svg")
     table1 = list(csv.DictReader(io.StringIO((out / "tables" / "table1.csv").read_text())))
     assert len(table1) == len(result["table1"]) == 3 * 3
     assert {r["policy"] for r in table1} == {"mdp_s", "mdp_b", "pred_action"}
-    for name in ("exclusions", "exclusion_rules", "questionnaire", "heatmap_cells", "demographics"):
+    names = ("exclusions", "exclusion_rules", "questionnaire", "heatmap_cells", "demographics",
+             "statistics_rank_tests", "statistics_pairwise", "statistics_bootstrap",
+             "observer_models")  # fmt: skip
+    for name in names:
         assert (out / "tables" / f"{name}.csv").exists(), name
 
 
