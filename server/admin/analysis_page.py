@@ -29,6 +29,7 @@ router = APIRouter()
 
 PNG_SCALES = (1, 2, 3, 4)  # the PNG download's pixels per SVG pixel (the page's select)
 DEFAULT_PNG_SCALE = 3  # 3x a heatmap's 18 px cells: print quality at a column's width
+INLINE_KIND = "error"  # the heatmap kind in the page itself; the others load on opening
 
 
 def query_string(query: service.AnalysisQuery) -> str:
@@ -44,7 +45,15 @@ def page_context(result: dict[str, Any]) -> dict[str, Any]:
     """What the template needs beyond the result: the labels, the figures as Markup, the mazes,
     the tables of the optional sections, the rankings' letters as labels."""
     labels = condition_labels(result)
-    figures = {name: Markup(svg) for name, svg in outputs.figures(result).items()}
+    # Inline: the charts and the error-rate heatmaps (open at first); the other kinds load when
+    # their panel opens (static/admin/analysis.js), which keeps the page a fraction of the size.
+    inline = [
+        n
+        for n in outputs.figure_names(result)
+        if not n.startswith("heatmap_") or n.endswith(f"_{INLINE_KIND}")
+    ]
+    figures = {n: Markup(svg) for n in inline if (svg := outputs.figure_svg(result, n))}
+    names = set(outputs.figure_names(result))
     mazes = list(dict.fromkeys(str(h["maze"]) for h in result["heatmaps"]))
     letter = {v: labels.get(k, k) for k, v in RANK_LABELS.items()}
     sections = section_tables(result, labels)
@@ -52,6 +61,7 @@ def page_context(result: dict[str, Any]) -> dict[str, Any]:
         "labels": labels,
         "conditions": list(labels),
         "figures": figures,
+        "figure_names": names,
         "mazes": mazes,
         "kinds": [(k, name) for k, (_, name) in KINDS.items()],
         "heatmap_name": outputs.heatmap_name,

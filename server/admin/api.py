@@ -113,7 +113,7 @@ def analysis_figure(
     """One figure of the analysis as SVG, the file `python -m server.analysis --out` writes."""
     options = service.analysis_options(runtime, query)
     result = service.run_analysis(db, runtime, options, services.analysis_cache)
-    svg = outputs.figures(result).get(name)
+    svg = outputs.figure_svg(result, name)
     if svg is None:
         raise HTTPException(404, f"no analysis figure named {name!r}")
     return Response(

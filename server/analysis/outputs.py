@@ -64,24 +64,48 @@ def tables(result: Mapping[str, Any]) -> dict[str, Rows]:
 
 def figures(result: Mapping[str, Any]) -> dict[str, str]:
     """name -> SVG text: every heatmap (maze x condition x kind), the per-maze error and RT
-    graphs and the questionnaire chart."""
-    labels = condition_labels(result)
+    graphs, the questionnaire chart and, with observer models, their figure."""
     out: dict[str, str] = {}
-    layouts = result.get("layouts", {})
-    for hm in result["heatmaps"]:
-        rows = layouts.get(hm["maze"], [])
-        label = label_of(labels, str(hm["policy"]))
-        for kind in KINDS:
-            name = heatmap_name(hm["maze"], hm["policy"], kind)
-            title = heatmap_title(str(hm["maze"]), label, kind)
-            out[name] = str(render_heatmap(rows, hm, kind, title=title))
-    out["errors_per_maze"] = str(maze_chart(result["table1"], "err_h", labels))
-    out["rt_per_maze"] = str(maze_chart(result["table1"], "rt_ms", labels))
-    out["questionnaire"] = str(questionnaire_chart(result["questionnaire"], labels=labels))
-    observers = result.get("observer_models")
-    if isinstance(observers, Mapping) and observers.get("participants"):
-        out["observer_models"] = observer_models_svg(observers)
+    for name in figure_names(result):
+        svg = figure_svg(result, name)
+        if svg is not None:
+            out[name] = svg
     return out
+
+
+CHARTS = ("errors_per_maze", "rt_per_maze", "questionnaire", "observer_models")
+
+
+def figure_names(result: Mapping[str, Any]) -> list[str]:
+    names = [
+        heatmap_name(hm["maze"], hm["policy"], kind) for hm in result["heatmaps"] for kind in KINDS
+    ]
+    return names + list(CHARTS)
+
+
+def figure_svg(result: Mapping[str, Any], name: str) -> str | None:
+    """One figure by its name, rendered alone (None: no such figure in this analysis)."""
+    labels = condition_labels(result)
+    if name.startswith("heatmap_"):
+        layouts = result.get("layouts", {})
+        for hm in result["heatmaps"]:
+            for kind in KINDS:
+                if heatmap_name(hm["maze"], hm["policy"], kind) == name:
+                    label = label_of(labels, str(hm["policy"]))
+                    title = heatmap_title(str(hm["maze"]), label, kind)
+                    rows = layouts.get(hm["maze"], [])
+                    return str(render_heatmap(rows, hm, kind, title=title))
+        return None
+    if name == "errors_per_maze":
+        return str(maze_chart(result["table1"], "err_h", labels))
+    if name == "rt_per_maze":
+        return str(maze_chart(result["table1"], "rt_ms", labels))
+    if name == "questionnaire":
+        return str(questionnaire_chart(result["questionnaire"], labels=labels))
+    observers = result.get("observer_models")
+    if name == "observer_models" and isinstance(observers, Mapping):
+        return observer_models_svg(observers) if observers.get("participants") else None
+    return None
 
 
 def heatmap_name(maze: str, policy: str, kind: str) -> str:

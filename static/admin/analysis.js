@@ -1,6 +1,7 @@
-// The analysis page: which heatmap kinds are open, and each figure's PNG download, rendered here
-// from the figure's own SVG (the same file as its SVG download) onto a canvas at the stated
-// size: the SVG's width and height times the chosen scale.
+// The analysis page: which heatmap kinds are open (a closed kind's figures are fetched when its
+// panel opens), and each figure's PNG download, rendered here from the figure's own SVG (the same
+// file as its SVG download) onto a canvas at the stated size: the SVG's width and height times
+// the chosen scale.
 
 const scaleSelect = document.getElementById("png-scale");
 
@@ -14,6 +15,35 @@ function svgOf(name) {
 
 function pngSize(svg) {
   return [Number(svg.getAttribute("width")) * scale(), Number(svg.getAttribute("height")) * scale()];
+}
+
+// A figure not in the page yet: its SVG from the server (the same file as the SVG download),
+// parsed as SVG and put in place of the note.
+async function ensureFigure(figure) {
+  if (!figure.dataset.lazy || figure.querySelector("svg")) return;
+  if (!figure.loading) {
+    figure.loading = (async () => {
+      const resp = await fetch(figure.dataset.lazy, { credentials: "same-origin" });
+      if (!resp.ok) throw new Error(`the server answered ${resp.status}`);
+      const doc = new DOMParser().parseFromString(await resp.text(), "image/svg+xml");
+      const svg = document.importNode(doc.documentElement, true);
+      if (svg.localName !== "svg") throw new Error("not an SVG");
+      const note = figure.querySelector(".lazy-note");
+      if (note) note.replaceWith(svg);
+      else figure.prepend(svg);
+      labelButtons();
+    })().catch((err) => {
+      figure.loading = null;
+      const note = figure.querySelector(".lazy-note");
+      if (note) note.textContent = `Could not load the figure (${err.message}).`;
+    });
+  }
+  await figure.loading;
+}
+
+function loadOpen(details) {
+  if (!details.open) return;
+  for (const figure of details.querySelectorAll("figure[data-lazy]")) ensureFigure(figure);
 }
 
 function labelButtons() {
@@ -49,6 +79,8 @@ document.addEventListener("click", async (event) => {
   const button = event.target.closest("button.png[data-png]");
   if (!button) return;
   const name = button.dataset.png;
+  const figure = button.closest("figure");
+  if (figure) await ensureFigure(figure);
   const svg = svgOf(name);
   if (!svg) return;
   try {
@@ -70,6 +102,11 @@ for (const box of document.querySelectorAll("[data-testid=kind-switch] input[dat
   box.addEventListener("change", () => {
     for (const d of document.querySelectorAll(`details.kind[data-kind="${box.dataset.kind}"]`)) d.open = box.checked;
   });
+}
+
+for (const details of document.querySelectorAll("details.kind")) {
+  details.addEventListener("toggle", () => loadOpen(details));
+  loadOpen(details);
 }
 
 if (scaleSelect) scaleSelect.addEventListener("change", labelButtons);

@@ -47,11 +47,15 @@ def test_login_dashboard_and_analysis(admin_page: Any, live_study: LiveStudy) ->
     cat = page.locator("tr[data-policy=mdp_s][data-maze='⊕'] td").all_text_contents()
     assert cat[-2] == "5"
     assert page.text_content("tr[data-rule=manual] td.removed").strip() == "0"
-    # every heatmap (3 conditions x 2 mazes x 4 kinds), in its maze's section, conditions side
-    # by side; the kinds other than the error rate start folded
-    assert page.locator("svg.heatmap").count() == 3 * 2 * 4
+    # the heatmaps in their maze's section, conditions side by side: the error rates in the
+    # page, the other kinds folded and fetched when opened (3 conditions x 2 mazes x 4 kinds)
+    assert page.locator("svg.heatmap").count() == 3 * 2
     assert page.locator("section.maze[data-maze=S1] details[data-kind=error] svg").count() == 3
     assert page.locator("details.kind[open]").count() == 2
+    for kind in ("rt", "reflex", "model"):
+        page.check(f"[data-testid=kind-switch] input[data-kind={kind}]")
+    page.wait_for_function("() => document.querySelectorAll('svg.heatmap').length === 24")
+    assert page.locator("section.maze[data-maze=S2] details[data-kind=model] svg").count() == 3
     assert page.locator("[data-testid=questionnaire-chart] svg rect.bar").count() == 9
     assert page.locator("[data-testid=orderings-anticipation] tbody tr").count() >= 1
     # one name per condition: the labels, never the policy keys or the paper's letters

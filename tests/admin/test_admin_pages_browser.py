@@ -268,6 +268,14 @@ def test_downloads(admin_page: Any, live_study: LiveStudy, tmp_path: Path) -> No
     assert page.locator("details.kind[data-kind=rt][open]").count() == 0
     page.check("[data-testid=kind-switch] input[data-kind=rt]")
     assert page.locator("details.kind[data-kind=rt][open]").count() == 2
+    # a folded kind's figures arrive when shown; their PNG is drawn from them as well
+    lazy = "heatmap_S2_mdp_b_rt"
+    page.wait_for_selector(f"figure[data-figure={lazy}] svg.heatmap[data-kind=rt]")
+    with page.expect_download() as got:
+        page.click(f"[data-testid=png-{lazy}]")
+    svg = page.locator(f"figure[data-figure={lazy}] svg")
+    w, h = (int(float(svg.get_attribute(a))) for a in ("width", "height"))
+    assert png_size_and_ink(Path(got.value.path()).read_bytes()) == (3 * w, 3 * h, True)
     assert not page.problems, page.problems
 
 

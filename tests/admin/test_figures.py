@@ -311,7 +311,14 @@ def test_every_figure_is_a_standalone_svg() -> None:
         "rankings": {},
         "participants": {"excluded": [], "rules": []},
     }
-    for name, svg in outputs.figures(result).items():
+    figures = outputs.figures(result)
+    assert set(figures) == {"heatmap_M1_mdp_s_" + k for k in KINDS} | {
+        "errors_per_maze", "rt_per_maze", "questionnaire"
+    }  # fmt: skip
+    assert outputs.figure_svg(result, "heatmap_M9_mdp_s_error") is None
+    assert outputs.figure_svg(result, "observer_models") is None  # no such section here
+    for name, svg in figures.items():
+        assert outputs.figure_svg(result, name) == svg  # one figure alone: the same file
         root = parse(svg)
         assert root.tag == f"{NS}svg", name
         assert re.fullmatch(r"\d+(\.\d+)?", root.get("width")) and root.get("height"), name

@@ -1,0 +1,171 @@
+"""The experimenter's pages at the paper's study with 200 participants: what each page costs on
+top of the analysis it shows, and the sessions list's exclusion column, lean rows against the
+full Dataset.
+
+    .venv/bin/python benchmarks/admin_pages.py                  # 200 participants, 3 runs
+    .venv/bin/python benchmarks/admin_pages.py --participants 50 --runs 5
+
+The rows are benchmarks/analysis_time.py's (the server's own assignment, the paper's model
+observer, RTs lognormal around 450 ms), in SQLite; the app is the real one (create_app, its
+lifespan) driven in-process with the admin token. "cold" empties the analysis cache before each
+run (the first request after new data), "warm" is a cache hit (every later request until the data
+changes). Medians of the runs; a shared 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.analysis_time import PAPER, populate  # noqa: E402
+from server.admin import service, sessions, store  # noqa: E402
+from server.admin.cache import AnalysisCache  # noqa: E402
+from server.analysis import pipeline  # noqa: E402
+from server.app import create_app  # noqa: E402
+from server.db.engine import create_tables, make_engine, make_sessionmakers  # noqa: E402
+from server.settings import Settings  # noqa: E402
+from server.study.config import load_config  # noqa: E402
+from server.study.registry import record_study, solver_version  # noqa: E402
+from server.study.runtime import build_runtime, solve_all  # noqa: E402
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    from fastapi.testclient import TestClient
+
+TOKEN = "bench-admin-token-0123456789"
+
+
+def median(
+    fn: Callable[[], Any], runs: int, before: Callable[[], None] | None = None
+) -> list[float]:
+    times = []
+    for _ in range(runs):
+        if before:
+            before()
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def row(name: str, times: list[float], base: float | None = None) -> str:
+    m = statistics.median(times)
+    ratio = f"{m / base:6.2f}" if base else "      "
+    return f"{name:<58}{m:>9.3f}  {ratio}   {' '.join(f'{t:.3f}' for t in times)}"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--participants", type=int, default=200)
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args()
+    loaded = load_config(PAPER)
+    solutions = solve_all(loaded)
+    with tempfile.TemporaryDirectory() as tmp:
+        url = f"sqlite:///{Path(tmp) / 'bench.sqlite3'}"
+        engine = make_engine(url)
+        create_tables(engine)
+        write, _ = make_sessionmakers(engine)
+        with write() as db:
+            study_id = record_study(
+                db,
+                config_id=loaded.config_id,
+                content_hash=loaded.content_hash,
+                config_text=loaded.text,
+                solver_version=solver_version(),
+            )
+        runtime = build_runtime(loaded, solutions, study_id)
+        n_pred = populate(url, runtime, args.participants, args.seed)
+        engine.dispose()
+        print(f"{args.participants} participants, {n_pred} predictions (paper.toml, SQLite)")
+        settings = Settings(
+            data_dir=Path(tmp) / "data",
+            database_url=url,
+            study_config=PAPER,
+            admin_password="bench-admin-password-0123",
+            admin_token=TOKEN,
+            debug=True,
+        )
+        app = create_app(settings)
+        bearer = {"Authorization": f"Bearer {TOKEN}"}
+        with TestClient(app) as c:
+            services = app.state.services
+
+            def cold() -> None:
+                services.analysis_cache = AnalysisCache()
+
+            def get(path: str) -> Callable[[], None]:
+                def fetch() -> None:
+                    r = c.get(path, headers=bearer)
+                    assert r.status_code == 200, (path, r.status_code, r.text[:200])
+
+                return fetch
+
+            sid = c.get("/api/admin/status.json", headers=bearer).json()["sessions"][0][
+                "session_id"
+            ]
+            read = services.read_sessionmaker
+            rt = services.runtime
+            options = service.analysis_options(rt)
+
+            def full_exclusions() -> dict[str, Any]:
+                with read() as db:
+                    dataset = store.load_dataset(db, rt.config_id, rt.content_hash, rt.config_text)
+                return pipeline.exclusion_entries(
+                    dataset, rt.config_id, rt.content_hash, options, rt.test_mazes
+                )
+
+            def lean_exclusions() -> dict[str, Any]:
+                with read() as db:
+                    return sessions.session_exclusions(db, rt)
+
+            same = full_exclusions() == lean_exclusions()
+            r = args.runs
+            json_cold = median(get("/api/admin/analysis.json"), r, cold)
+            page_cold = median(get("/admin/analysis"), r, cold)
+            json_warm = median(get("/api/admin/analysis.json"), r)
+            page_warm = median(get("/admin/analysis"), r)
+            svg_warm = median(get("/api/admin/analysis/figures/heatmap_M6_mdp_s_error.svg"), r)
+            csv_warm = median(get("/api/admin/analysis/tables/heatmap_cells.csv"), r)
+            full = median(full_exclusions, r)
+            lean = median(lean_exclusions, r)
+            rows_cold = median(get("/admin/sessions/rows"), r, cold)
+            rows_warm = median(get("/admin/sessions/rows"), r)
+            status = median(get("/api/admin/status.json"), r)
+            live = median(get("/admin/live"), r)
+            detail = median(get(f"/api/admin/sessions/{sid}.json"), r)
+            person = median(get(f"/admin/sessions/{sid}"), r)
+            size = len(c.get("/admin/analysis", headers=bearer).content)
+    base = statistics.median(json_warm)
+    print(f"exclusion column, lean rows equal to the full Dataset's verdicts: {same}")
+    print(f"{'request':<58}{'median s':>9}  {'ratio':>6}   runs (s)")
+    print(row("analysis.json, cold (the pipeline + statistics)", json_cold))
+    print(row("/admin/analysis, cold", page_cold, statistics.median(json_cold)))
+    print(row("analysis.json, warm (cache hit): baseline", json_warm))
+    print(row(f"/admin/analysis, warm ({size / 1e6:.1f} MB of HTML)", page_warm, base))
+    print(row("one figure .svg, warm (M6 heatmap)", svg_warm, base))
+    print(row("one table .csv, warm (heatmap cells)", csv_warm, base))
+    print(row("exclusion rules over the full Dataset: baseline", full))
+    print(row("exclusion rules over the lean rows (sessions list)", lean, statistics.median(full)))
+    print(row("/admin/sessions/rows, cold (exclusions computed)", rows_cold))
+    print(row("/admin/sessions/rows, warm (exclusions cached): vs status.json", rows_warm,
+              statistics.median(status)))  # fmt: skip
+    print(row("status.json (the dashboard's data before this change)", status))
+    print(row("/admin/live (the dashboard's refresh)", live, statistics.median(status)))
+    print(row("/api/admin/sessions/{id}.json (the replay's data)", detail))
+    print(row("/admin/sessions/{id} (the participant page)", person))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
