@@ -3,13 +3,15 @@ top of the analysis it shows, and the sessions list's exclusion column, lean row
 full Dataset.
 
     .venv/bin/python benchmarks/admin_pages.py                  # 200 participants, 3 runs
-    .venv/bin/python benchmarks/admin_pages.py --participants 50 --runs 5
+    .venv/bin/python benchmarks/admin_pages.py --participants 50 --runs 5 --cold-runs 2
 
 The rows are benchmarks/analysis_time.py's (the server's own assignment, the paper's model
 observer, RTs lognormal around 450 ms), in SQLite; the app is the real one (create_app, its
 lifespan) driven in-process with the admin token. "cold" empties the analysis cache before each
 run (the first request after new data), "warm" is a cache hit (every later request until the data
-changes). Medians of the runs; a shared 2-core machine.
+changes); a cold analysis computes the statistics' mixed models, tens of seconds at 200
+participants, so it runs --cold-runs times (default 1). Medians of the runs; a shared 2-core
+machine. Each row is printed as soon as it is measured.
 """
 
 from __future__ import annotations
@@ -67,6 +69,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--participants", type=int, default=200)
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--cold-runs", type=int, default=1)
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
     loaded = load_config(PAPER)
@@ -129,41 +132,43 @@ def main() -> int:
                 with read() as db:
                     return sessions.session_exclusions(db, rt)
 
-            same = full_exclusions() == lean_exclusions()
-            r = args.runs
-            json_cold = median(get("/api/admin/analysis.json"), r, cold)
-            page_cold = median(get("/admin/analysis"), r, cold)
+            r, rc = args.runs, args.cold_runs
+            print(f"{'request':<58}{'median s':>9}  {'ratio':>6}   runs (s)", flush=True)
+            json_cold = median(get("/api/admin/analysis.json"), rc, cold)
+            print(row("analysis.json, cold (the pipeline + statistics)", json_cold), flush=True)
+            page_cold = median(get("/admin/analysis"), rc, cold)
+            print(row("/admin/analysis, cold", page_cold, statistics.median(json_cold)), flush=True)
             json_warm = median(get("/api/admin/analysis.json"), r)
-            page_warm = median(get("/admin/analysis"), r)
-            svg_warm = median(get("/api/admin/analysis/figures/heatmap_M6_mdp_s_error.svg"), r)
-            csv_warm = median(get("/api/admin/analysis/tables/heatmap_cells.csv"), r)
-            full = median(full_exclusions, r)
-            lean = median(lean_exclusions, r)
-            rows_cold = median(get("/admin/sessions/rows"), r, cold)
-            rows_warm = median(get("/admin/sessions/rows"), r)
-            status = median(get("/api/admin/status.json"), r)
-            live = median(get("/admin/live"), r)
-            detail = median(get(f"/api/admin/sessions/{sid}.json"), r)
-            person = median(get(f"/admin/sessions/{sid}"), r)
+            base = statistics.median(json_warm)
+            print(row("analysis.json, warm (cache hit): baseline", json_warm), flush=True)
             size = len(c.get("/admin/analysis", headers=bearer).content)
-    base = statistics.median(json_warm)
-    print(f"exclusion column, lean rows equal to the full Dataset's verdicts: {same}")
-    print(f"{'request':<58}{'median s':>9}  {'ratio':>6}   runs (s)")
-    print(row("analysis.json, cold (the pipeline + statistics)", json_cold))
-    print(row("/admin/analysis, cold", page_cold, statistics.median(json_cold)))
-    print(row("analysis.json, warm (cache hit): baseline", json_warm))
-    print(row(f"/admin/analysis, warm ({size / 1e6:.1f} MB of HTML)", page_warm, base))
-    print(row("one figure .svg, warm (M6 heatmap)", svg_warm, base))
-    print(row("one table .csv, warm (heatmap cells)", csv_warm, base))
-    print(row("exclusion rules over the full Dataset: baseline", full))
-    print(row("exclusion rules over the lean rows (sessions list)", lean, statistics.median(full)))
-    print(row("/admin/sessions/rows, cold (exclusions computed)", rows_cold))
-    print(row("/admin/sessions/rows, warm (exclusions cached): vs status.json", rows_warm,
-              statistics.median(status)))  # fmt: skip
-    print(row("status.json (the dashboard's data before this change)", status))
-    print(row("/admin/live (the dashboard's refresh)", live, statistics.median(status)))
-    print(row("/api/admin/sessions/{id}.json (the replay's data)", detail))
-    print(row("/admin/sessions/{id} (the participant page)", person))
+            page_warm = median(get("/admin/analysis"), r)
+            print(row(f"/admin/analysis, warm ({size / 1e6:.2f} MB of HTML)", page_warm, base))
+            svg = median(get("/api/admin/analysis/figures/heatmap_M6_mdp_s_error.svg"), r)
+            print(row("one figure .svg, warm (M6 heatmap)", svg, base))
+            csv = median(get("/api/admin/analysis/tables/heatmap_cells.csv"), r)
+            print(row("one table .csv, warm (heatmap cells)", csv, base), flush=True)
+            full = median(full_exclusions, r)
+            print(row("exclusion rules over the full Dataset: baseline", full))
+            lean = median(lean_exclusions, r)
+            print(row("exclusion rules over the lean rows (sessions list)", lean,
+                      statistics.median(full)))  # fmt: skip
+            print(
+                "  lean verdicts equal the full Dataset's:", full_exclusions() == lean_exclusions()
+            )
+            status = median(get("/api/admin/status.json"), r)
+            print(row("status.json (the dashboard's data before this change)", status))
+            base_status = statistics.median(status)
+            rows_cold = median(get("/admin/sessions/rows"), r, cold)
+            print(row("/admin/sessions/rows, cold (exclusions computed)", rows_cold, base_status))
+            rows_warm = median(get("/admin/sessions/rows"), r)
+            print(row("/admin/sessions/rows, warm (exclusions cached)", rows_warm, base_status))
+            live = median(get("/admin/live"), r)
+            print(row("/admin/live (the dashboard's refresh)", live, base_status))
+            detail = median(get(f"/api/admin/sessions/{sid}.json"), r)
+            print(row("/api/admin/sessions/{id}.json (the replay's data)", detail))
+            person = median(get(f"/admin/sessions/{sid}"), r)
+            print(row("/admin/sessions/{id} (the participant page)", person), flush=True)
     return 0
 
 
