@@ -1,5 +1,6 @@
 """An analysis dict as files: every table as CSV rows and every figure as SVG (what
-`python -m server.analysis BUNDLE --out DIR` writes)."""
+`python -m server.analysis BUNDLE --out DIR` writes, and what the analysis page's downloads
+serve, so the two give the same files)."""
 
 from __future__ import annotations
 
@@ -10,17 +11,28 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from server.analysis.charts import questionnaire_chart
-from server.analysis.heatmaps import KINDS, render_heatmap
+from server.analysis.charts import maze_chart, questionnaire_chart
+from server.analysis.heatmaps import KINDS, heatmap_title, render_heatmap
+from server.analysis.labels import condition_labels, label_of
+from server.analysis.observer_figure import observer_models_svg
+from server.analysis.result_tables import section_tables
 
 Rows = list[dict[str, Any]]
 
 
 def tables(result: Mapping[str, Any]) -> dict[str, Rows]:
     """name -> rows: Table 1, the exclusions and the rules, heatmap cells, questionnaire,
-    rankings (orderings and scores)."""
+    rankings (orderings and scores), demographics. Rows naming a condition carry its label."""
+    labels = condition_labels(result)
+
+    def labelled(rows: Any) -> Rows:
+        return [
+            {**r, "label": label_of(labels, str(r["policy"]))} if "policy" in r else dict(r)
+            for r in rows
+        ]
+
     out: dict[str, Rows] = {
-        "table1": list(result["table1"]),
+        "table1": labelled(result["table1"]),
         "exclusions": list(result["participants"]["excluded"]),
         "exclusion_rules": [
             {
@@ -32,13 +44,16 @@ def tables(result: Mapping[str, Any]) -> dict[str, Rows]:
             }
             for r in result["participants"]["rules"]
         ],
-        "questionnaire": list(result["questionnaire"]),
-        "heatmap_cells": [
+        "questionnaire": labelled(result["questionnaire"]),
+        "heatmap_cells": labelled(
             {"maze": hm["maze"], "policy": hm["policy"], "cell": name, **cell}
             for hm in result["heatmaps"]
             for name, cell in hm["cells"].items()
-        ],
+        ),
     }
+    if "demographics" in result:
+        out["demographics"] = demographics_rows(result["demographics"])
+    out.update(section_tables(result, labels))
     for which, rk in result["rankings"].items():
         out[f"rankings_{which}_orderings"] = list(rk["orderings"])
         out[f"rankings_{which}_scores"] = [
@@ -48,18 +63,74 @@ def tables(result: Mapping[str, Any]) -> dict[str, Rows]:
 
 
 def figures(result: Mapping[str, Any]) -> dict[str, str]:
-    """name -> SVG text: every heatmap (maze x policy x kind) and the questionnaire chart."""
+    """name -> SVG text: every heatmap (maze x condition x kind), the per-maze error and RT
+    graphs, the questionnaire chart and, with observer models, their figure."""
     out: dict[str, str] = {}
-    layouts = result.get("layouts", {})
-    for hm in result["heatmaps"]:
-        rows = layouts.get(hm["maze"], [])
-        for kind, (_, label) in KINDS.items():
-            name = f"heatmap_{hm['maze']}_{hm['policy']}_{kind}"
-            out[name] = str(
-                render_heatmap(rows, hm, kind, title=f"{hm['maze']} {hm['policy']}: {label}")
-            )
-    out["questionnaire"] = str(questionnaire_chart(result["questionnaire"]))
+    for name in figure_names(result):
+        svg = figure_svg(result, name)
+        if svg is not None:
+            out[name] = svg
     return out
+
+
+CHARTS = ("errors_per_maze", "rt_per_maze", "questionnaire", "observer_models")
+
+
+def figure_names(result: Mapping[str, Any]) -> list[str]:
+    names = [
+        heatmap_name(hm["maze"], hm["policy"], kind) for hm in result["heatmaps"] for kind in KINDS
+    ]
+    return names + list(CHARTS)
+
+
+def figure_svg(result: Mapping[str, Any], name: str) -> str | None:
+    """One figure by its name, rendered alone (None: no such figure in this analysis)."""
+    labels = condition_labels(result)
+    if name.startswith("heatmap_"):
+        layouts = result.get("layouts", {})
+        for hm in result["heatmaps"]:
+            for kind in KINDS:
+                if heatmap_name(hm["maze"], hm["policy"], kind) == name:
+                    label = label_of(labels, str(hm["policy"]))
+                    title = heatmap_title(str(hm["maze"]), label, kind)
+                    rows = layouts.get(hm["maze"], [])
+                    return str(render_heatmap(rows, hm, kind, title=title))
+        return None
+    if name == "errors_per_maze":
+        return str(maze_chart(result["table1"], "err_h", labels))
+    if name == "rt_per_maze":
+        return str(maze_chart(result["table1"], "rt_ms", labels))
+    if name == "questionnaire":
+        return str(questionnaire_chart(result["questionnaire"], labels=labels))
+    observers = result.get("observer_models")
+    if name == "observer_models" and isinstance(observers, Mapping):
+        return observer_models_svg(observers) if observers.get("participants") else None
+    return None
+
+
+def heatmap_name(maze: str, policy: str, kind: str) -> str:
+    return f"heatmap_{maze}_{policy}_{kind}"
+
+
+def demographics_rows(summary: Mapping[str, Any]) -> Rows:
+    """One row per population (all, included) and measure: n, each gender's count, age."""
+    rows: Rows = []
+    for population, s in summary.items():
+        rows.append({"population": population, "measure": "n", "value": s["n"]})
+        for gender, count in s["genders"].items():
+            rows.append({"population": population, "measure": f"gender:{gender}", "value": count})
+        for key in ("n", "mean", "sd", "min", "max"):
+            rows.append({"population": population, "measure": f"age_{key}", "value": s["age"][key]})
+        rows.append(
+            {"population": population, "measure": "age_declined", "value": s["age_declined"]}
+        )
+    return rows
+
+
+def table_csv(result: Mapping[str, Any], name: str) -> str | None:
+    """One table of the analysis as CSV text (the file --out writes), None if there is none."""
+    rows = tables(result).get(name)
+    return None if rows is None else csv_text(rows)
 
 
 def csv_text(rows: Rows) -> str:

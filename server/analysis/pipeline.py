@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 from server.analysis.context import ExtrasContext
 from server.analysis.dataset import AnalysisRows, Dataset, Row, analysis_rows, included_rows
+from server.analysis.demographics import demographics
 from server.analysis.exclusions import (
     EventRow,
     Exclusions,
@@ -78,8 +79,10 @@ def analyze(
     manual: Mapping[str, ManualState] | None = None,
     events: Iterable[EventRow] = (),
     sections: Sequence[tuple[str, ExtraSection]] | None = None,
+    finals: Sequence[Row] = (),
 ) -> dict[str, Any]:
-    """Apply the exclusion rules, then Table 1, heatmap cells, questionnaire, rankings, extras."""
+    """Apply the exclusion rules, then Table 1, heatmap cells, questionnaire, rankings,
+    demographics, extras."""
     participant_ids = dict(participant_ids or {})
     for t in trajectories:
         participant_ids.setdefault(t.session_id, t.participant_id)
@@ -92,6 +95,7 @@ def analyze(
         included, questionnaires, rankings, excl, model, mazes, goals, starts, options
     )
     result["participants"] = participants_section(test, included, excl)
+    result["demographics"] = demographics(finals, {t.session_id for t in included})
     context = ExtrasContext(
         model=model,
         options=options,
@@ -183,6 +187,7 @@ def run(
         manual=rows.manual,
         events=events,
         sections=sections,
+        finals=rows.finals,
     )
     result["participants"]["in_scope"] = len(rows.sessions)
     result["participants"]["left_out"] = rows.left_out
@@ -201,11 +206,27 @@ def exclusion_flags(
 ) -> dict[str, list[str]]:
     """session_id -> the rules that exclude it (empty: included), for the exports' flags; over
     the given test mazes, by default every test maze in the data."""
+    entries = exclusion_entries(dataset, config_id, content_hash, options, mazes)
+    return {sid: [e["rule"] for e in found] for sid, found in entries.items()}
+
+
+def exclusion_entries(
+    dataset: Dataset,
+    config_id: str,
+    content_hash: str,
+    options: AnalysisOptions,
+    mazes: Sequence[str] | None = None,
+) -> dict[str, list[dict[str, Any]]]:
+    """session_id (every session in scope) -> its participants.excluded entries (rule, reason,
+    numbers): what the sessions list and the participant page show."""
     rows, events = analysis_rows(dataset, config_id, content_hash, options)
     test = [t for t in rows.trajectories if mazes is None or t.maze in mazes]
     mark_hidden_steps(test, events)
     excl = evaluate(test, rows.manual, options, rows.participant_ids)
-    return {sid: excl.rules_of(sid) for sid in rows.sessions}
+    out: dict[str, list[dict[str, Any]]] = {sid: [] for sid in rows.sessions}
+    for e in excl.entries:
+        out.setdefault(e["session_id"], []).append(e)
+    return out
 
 
 __all__ = [
@@ -214,6 +235,7 @@ __all__ = [
     "ExtraSection",
     "ExtrasContext",
     "analyze",
+    "exclusion_entries",
     "exclusion_flags",
     "extras",
     "run",

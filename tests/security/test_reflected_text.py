@@ -12,7 +12,7 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # starlette's TestClient wants httpx2; nothing of ours
     from fastapi.testclient import TestClient
 
-from server.admin.pages import FLASH_COOKIE
+from server.admin.forms import FLASH_COOKIE
 from tests.security.conftest import ADMIN_PASSWORD, browser, participant
 
 PHISH = "Your account is suspended: call 555-0100"
@@ -53,7 +53,7 @@ def test_the_message_after_a_form_is_a_one_time_flash(app: FastAPI) -> None:
     form = {"target_kind": "participant_id", "target_id": "flash-target", "csrf_token": csrf}
     done = client.post("/admin/participants/withdraw", data=form, follow_redirects=False)
     assert done.status_code == 303
-    assert done.headers["location"] == "/admin"
+    assert done.headers["location"] == "/admin#withdraw"  # the outcome is not in the URL
     assert "withdraw: 1 session(s)" in client.get("/admin").text
     assert "withdraw: 1 session(s)" not in client.get("/admin").text  # shown once
 
