@@ -332,7 +332,7 @@ def test_inline_errors(admin_page: Any, live_study: LiveStudy) -> None:
     page.click("[data-testid=withdraw]")
     page.wait_for_selector("[data-testid=withdraw-error]")
     assert "sim-3-typo" in page.text_content("[data-testid=withdraw-error]")
-    assert page.url.startswith(f"{base}/admin?") and page.locator("#live").count() == 1
+    assert page.url == f"{base}/admin#withdraw" and page.locator("#live").count() == 1
     page.fill("[data-testid=find-form] input[name=id]", "nobody-here")
     page.click("[data-testid=find-form] button")
     page.wait_for_selector("[data-testid=find-error]")
