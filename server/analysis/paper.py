@@ -63,9 +63,9 @@ class TrajectoryRow:
 class QuestionnaireRow:
     session_id: str
     policy: str
-    anticipation: int
-    logic: int
-    surprise: int
+    anticipation: int | None  # None: the study does not ask this item
+    logic: int | None
+    surprise: int | None
 
 
 @dataclass
@@ -294,7 +294,7 @@ def questionnaire_summary(
     for policy in policies:
         sel = [r for r in rows if r.policy == policy]
         for item in ITEMS:
-            xs = [float(getattr(r, item)) for r in sel]
+            xs = [float(v) for r in sel if (v := getattr(r, item)) is not None]
             out.append(
                 {"policy": policy, "item": item, "mean": mean(xs), "se": se(xs), "n": len(xs)}
             )

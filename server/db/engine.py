@@ -6,10 +6,20 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Connection, Engine, create_engine, event, inspect, text
+from sqlalchemy import (
+    Connection,
+    Engine,
+    String,
+    Table,
+    create_engine,
+    event,
+    inspect,
+    text,
+)
 from sqlalchemy.engine import make_url
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
-from sqlalchemy.schema import CreateColumn
+from sqlalchemy.schema import CreateColumn, CreateTable
 
 from server.db.models import Base
 
@@ -66,7 +76,9 @@ _CREATE_TABLES_LOCK = 7_099_999
 
 def create_tables(engine: Engine) -> None:
     """Create every table of server.db.models that does not exist yet, and add the columns a
-    newer release declares to tables that do (add_missing_columns): additive changes only.
+    newer release declares to tables that do (add_missing_columns); then the two in-place
+    changes that only ever accept more: a longer VARCHAR (widen_columns) and a NOT NULL a newer
+    release dropped (relax_not_null). Nothing stored is changed by any of them.
 
     Several workers start at once. Without a lock two of them can both see a table missing and
     the second CREATE fails, killing that worker: PostgreSQL takes an advisory lock, SQLite the
@@ -78,6 +90,8 @@ def create_tables(engine: Engine) -> None:
             conn.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": _CREATE_TABLES_LOCK})
         Base.metadata.create_all(conn)
         add_missing_columns(conn)
+        widen_columns(conn)
+        relax_not_null(conn)
 
 
 def add_missing_columns(conn: Connection) -> list[str]:
@@ -103,6 +117,101 @@ def add_missing_columns(conn: Connection) -> list[str]:
             conn.execute(text(f"ALTER TABLE {table.name} ADD COLUMN {ddl}"))
             added.append(f"{table.name}.{column.name}")
     return added
+
+
+def widen_columns(conn: Connection) -> list[str]:
+    """ALTER COLUMN ... TYPE VARCHAR(n) where the model's String is longer than the database's
+    (predictions.predicted_action: 5 -> 12 for "turn_right"); the names widened.
+
+    PostgreSQL only: it enforces VARCHAR lengths, SQLite does not (its VARCHAR(5) already stores
+    "turn_right"). Widening a VARCHAR is a catalog change on PostgreSQL (no table rewrite, every
+    stored value is still valid); a model column shorter than the database's is left alone,
+    never narrowed.
+    """
+    if conn.dialect.name != "postgresql":
+        return []
+    inspector = inspect(conn)
+    widened: list[str] = []
+    for table in Base.metadata.sorted_tables:
+        present = {c["name"]: c["type"] for c in inspector.get_columns(table.name)}
+        for column in table.columns:
+            want = getattr(column.type, "length", None)
+            have = getattr(present.get(column.name), "length", None)
+            if not isinstance(column.type, String) or want is None or have is None:
+                continue
+            if want > have:
+                conn.execute(
+                    text(
+                        f'ALTER TABLE {table.name} ALTER COLUMN "{column.name}"'
+                        f" TYPE VARCHAR({int(want)})"
+                    )
+                )
+                widened.append(f"{table.name}.{column.name}")
+    return widened
+
+
+def relax_not_null(conn: Connection) -> list[str]:
+    """Drop NOT NULL where the model now declares a column nullable (questionnaire_responses'
+    paper items, NULL in a study that does not ask them); the names relaxed.
+
+    PostgreSQL: ALTER COLUMN ... DROP NOT NULL. SQLite cannot alter a column: the table is rebuilt
+    in this transaction (the model's table created under a temporary name, every row copied,
+    the old table dropped, the new one renamed; SQLite's documented procedure), which is only
+    done for a table no other table references, so that no foreign key can point at a
+    half-built table. A failure rolls the whole transaction back: the old table stays as it was.
+    """
+    inspector = inspect(conn)
+    relaxed: list[str] = []
+    for table in Base.metadata.sorted_tables:
+        present = {c["name"]: c for c in inspector.get_columns(table.name)}
+        loosen = [
+            c.name
+            for c in table.columns
+            if c.nullable and not c.primary_key and c.name in present
+            and not present[c.name]["nullable"]
+        ]  # fmt: skip
+        if not loosen:
+            continue
+        if conn.dialect.name == "postgresql":
+            for name in loosen:
+                conn.execute(text(f'ALTER TABLE {table.name} ALTER COLUMN "{name}" DROP NOT NULL'))
+        else:
+            _rebuild_sqlite_table(conn, table, list(present))
+        relaxed += [f"{table.name}.{name}" for name in loosen]
+    return relaxed
+
+
+def _rebuild_sqlite_table(conn: Connection, table: Table, present: list[str]) -> None:
+    referenced_by = [
+        t.name
+        for t in Base.metadata.sorted_tables
+        for fk in t.foreign_keys
+        if fk.column.table is table and t is not table
+    ]
+    if referenced_by:
+        raise RuntimeError(
+            f"{table.name}: cannot rebuild a table that {', '.join(referenced_by)} reference(s)"
+        )
+    temporary = f"{table.name}__rebuild"
+    ddl = str(CreateTable(table).compile(dialect=conn.dialect))
+    head = f"CREATE TABLE {table.name} "
+    if not ddl.lstrip().startswith(head):
+        raise RuntimeError(f"{table.name}: unexpected DDL {ddl[:80]!r}")
+    conn.execute(text(ddl.lstrip().replace(head, f"CREATE TABLE {temporary} ", 1)))
+    columns = ", ".join(f'"{c.name}"' for c in table.columns if c.name in present)
+    try:
+        conn.execute(
+            text(f"INSERT INTO {temporary} ({columns}) SELECT {columns} FROM {table.name}")
+        )
+    except IntegrityError as exc:  # the whole upgrade rolls back: nothing is lost
+        raise RuntimeError(
+            f"{table.name}: its rows do not fit the rebuilt table (a row whose session is gone?),"
+            f" nothing was changed: {exc.orig}"
+        ) from exc
+    conn.execute(text(f"DROP TABLE {table.name}"))
+    conn.execute(text(f"ALTER TABLE {temporary} RENAME TO {table.name}"))
+    for index in table.indexes:
+        index.create(conn)
 
 
 def sqlite_pragmas(engine: Engine) -> dict[str, Any]:

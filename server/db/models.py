@@ -123,12 +123,14 @@ class Assignment(Base):
     session_id: Mapped[int] = mapped_column(
         ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True
     )
-    order_index: Mapped[int] = mapped_column(Integer)  # which of the balanced policy orders
+    order_index: Mapped[int] = mapped_column(Integer)  # which arm of the design (policy order)
     policy_order: Mapped[list[Any]] = mapped_column(JSON)  # ["mdp_b", "mdp_s", "pred_action"]
     maze_orders: Mapped[list[Any]] = mapped_column(JSON)  # one list of maze names per block
     robot_colors: Mapped[list[Any]] = mapped_column(JSON)  # one color name per block
     seed: Mapped[int] = mapped_column(BigInteger)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    # maze_order = "latin": the session's row of the balanced Latin square (block b: row + b - 1)
+    latin_row: Mapped[int | None] = mapped_column(Integer)
 
     session: Mapped[ParticipantSession] = relationship(back_populates="assignment")
 
@@ -146,12 +148,15 @@ class Trial(Base):
     block: Mapped[int] = mapped_column(Integer)  # 0 = practice, then 1..n_blocks
     maze_position: Mapped[int] = mapped_column(Integer)  # 0-based position within the block
     maze: Mapped[str] = mapped_column(String(50))
-    policy: Mapped[str] = mapped_column(String(30))  # mdp_s | mdp_b | pred_action | random ...
+    policy: Mapped[str] = mapped_column(String(30))  # the block's condition name (mdp_s, ...)
     bias_order: Mapped[str | None] = mapped_column(String(4))  # "urdl" for mdp_b, else NULL
     robot_color: Mapped[str] = mapped_column(String(30))
     cells: Mapped[list[Any]] = mapped_column(JSON)  # paper cell names, start..end (moves + 1)
     actions: Mapped[list[Any]] = mapped_column(JSON)  # the robot's action at each step (moves)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    # State keys, start..end (moves + 1), where the task's state is more than the cell:
+    # "C3:full" / "C3:empty" (firefighter tank), "C3:N" (oriented heading); NULL for mazes.
+    states: Mapped[list[Any] | None] = mapped_column(JSON)
 
     session: Mapped[ParticipantSession] = relationship(back_populates="trials")
 
@@ -171,8 +176,10 @@ class Prediction(Base):
     trajectory_id: Mapped[int] = mapped_column(ForeignKey("trajectories.id", ondelete="CASCADE"))
     step: Mapped[int] = mapped_column(Integer)  # 0-based; step 0 is the maze's first response
     cell: Mapped[str] = mapped_column(String(10))  # robot's cell when the prediction was made
-    predicted_action: Mapped[str] = mapped_column(String(5))
-    robot_action: Mapped[str] = mapped_column(String(5))
+    # up | down | left | right, or forward | turn_left | turn_right (oriented robot). Widened from
+    # String(5) in place on PostgreSQL (db/engine.py widen_columns); SQLite never enforced it.
+    predicted_action: Mapped[str] = mapped_column(String(12))
+    robot_action: Mapped[str] = mapped_column(String(12))
     correct: Mapped[bool] = mapped_column(Boolean)
     rt_ms: Mapped[float] = mapped_column(Float)  # key_ts - onset_ts
     onset_ts: Mapped[float] = mapped_column(Float)  # rAF timestamp of the frame painting the robot
@@ -181,11 +188,14 @@ class Prediction(Base):
     early_presses: Mapped[int] = mapped_column(Integer, default=0)
     payload_hash: Mapped[str] = mapped_column(String(64))
     received_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    # The robot's state key when asked, where the task has more than the cell: "C3:full"
+    # (firefighter tank), "C3:N" (oriented heading); NULL for mazes.
+    state: Mapped[str | None] = mapped_column(String(20))
 
 
 class QuestionnaireResponse(Base):
-    """The 3-item Likert questionnaire after a block (1 = strongly disagree .. 7 = strongly
-    agree)."""
+    """The Likert questionnaire after a block (1 = strongly disagree .. 7 = strongly agree): the
+    study's items in `answers`; the paper's three also in their own columns."""
 
     __tablename__ = "questionnaire_responses"
     __table_args__ = (UniqueConstraint("session_id", "block"),)
@@ -196,11 +206,15 @@ class QuestionnaireResponse(Base):
     block: Mapped[int] = mapped_column(Integer)
     policy: Mapped[str] = mapped_column(String(30))
     robot_color: Mapped[str] = mapped_column(String(30))
-    anticipation: Mapped[int] = mapped_column(Integer)
-    logic: Mapped[int] = mapped_column(Integer)
-    surprise: Mapped[int] = mapped_column(Integer)
+    # Filled when the study asks the paper's item of that name, else NULL (NOT NULL relaxed in
+    # place on older databases: db/engine.py relax_not_null).
+    anticipation: Mapped[int | None] = mapped_column(Integer)
+    logic: Mapped[int | None] = mapped_column(Integer)
+    surprise: Mapped[int | None] = mapped_column(Integer)
     payload_hash: Mapped[str] = mapped_column(String(64))
     received_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    # {item name: 1..7} in the config's order; NULL on rows stored before items were the study's
+    answers: Mapped[dict[str, Any] | None] = mapped_column(JSON)
 
 
 class FinalQuestionnaire(Base):

@@ -9,13 +9,14 @@ from __future__ import annotations
 import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 
 class CachedTrajectory(NamedTuple):
     id: int
     cells: tuple[str, ...]
     actions: tuple[str, ...]
+    states: tuple[str, ...] | None = None  # state keys where the task has them (tank, heading)
 
 
 class HotTarget(NamedTuple):
@@ -35,7 +36,9 @@ class CachedTargets:
 
     session_id: int
     session_public_id: str
-    mazes: dict[tuple[int, int], tuple[int, tuple[str, ...], tuple[str, ...]]]
+    mazes: dict[
+        tuple[int, int], tuple[int, tuple[str, ...], tuple[str, ...], tuple[str, ...] | None]
+    ]
 
 
 class HotPathCache:
@@ -60,9 +63,10 @@ class HotPathCache:
         token_hash: str,
         session_id: int,
         session_public_id: str,
-        trajectories: Iterable[tuple[int, int, int, Sequence[str], Sequence[str]]],
+        trajectories: Iterable[Sequence[Any]],
     ) -> None:
-        """Where each maze's predictions go, from (id, block, maze_position, cells, actions) rows.
+        """Where each maze's predictions go, from (id, block, maze_position, cells, actions[,
+        states]) rows (states None or left out for mazes).
 
         Also called by GET /api/session, which reads them anyway, from the request's thread: the
         session's entry is built whole, then stored in one dict assignment (atomic), so the
@@ -72,14 +76,15 @@ class HotPathCache:
             return
         if len(self.targets) >= self.MAX_SESSIONS:
             self.targets.clear()
-        mazes = {
-            (block, position): (
+        mazes = {}
+        for traj_id, block, position, cells, actions, *rest in trajectories:
+            states = rest[0] if rest else None  # rows without states: a maze (or an older caller)
+            mazes[(block, position)] = (
                 traj_id,
                 tuple(sys.intern(c) for c in cells),
                 tuple(sys.intern(a) for a in actions),
+                tuple(sys.intern(k) for k in states) if states is not None else None,
             )
-            for traj_id, block, position, cells, actions in trajectories
-        }
         self.targets[token_hash] = CachedTargets(session_id, session_public_id, mazes)
 
     def target(self, token_hash: str, block: int, maze_position: int) -> HotTarget | None:

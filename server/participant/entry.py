@@ -24,6 +24,7 @@ from server.db.models import (
 from server.errors import FieldError, Forbidden
 from server.participant.sessions import session_by_token, touch
 from server.study.assignment import plan
+from server.study.design import latin_rows
 from server.study.runtime import StudyRuntime
 from server.tokens import hash_token, new_token
 
@@ -94,10 +95,12 @@ def enter(
     raise AssertionError("unreachable")
 
 
-def _order_counts(db: Session, runtime: StudyRuntime) -> list[int]:
+def _arm_counts(db: Session, runtime: StudyRuntime) -> tuple[list[int], list[list[int]]]:
+    """Sessions that count for balance (study.order_balance): per arm, and per arm and Latin row
+    (the row is only drawn under maze_order = "latin"; NULL rows count for the arm only)."""
     study = runtime.config.study
     q = (
-        select(Assignment.order_index, func.count())
+        select(Assignment.order_index, Assignment.latin_row, func.count())
         .join(ParticipantSession, ParticipantSession.id == Assignment.session_id)
         .join(Participant, Participant.id == ParticipantSession.participant_id)
         .where(Participant.study_id == runtime.study_id)
@@ -113,11 +116,17 @@ def _order_counts(db: Session, runtime: StudyRuntime) -> list[int]:
                 & (ParticipantSession.last_seen_at >= cutoff)
             )
         )
-    counts = [0] * len(runtime.policy_orders)
-    for index, n in db.execute(q.group_by(Assignment.order_index)):
-        if 0 <= index < len(counts):
-            counts[index] = n
-    return counts
+    n_arms = len(runtime.policy_orders)
+    n_rows = latin_rows(runtime.test_mazes, study.fixed_positions)
+    counts = [0] * n_arms
+    rows = [[0] * n_rows for _ in range(n_arms)]
+    grouped = q.group_by(Assignment.order_index, Assignment.latin_row)
+    for index, row, n in db.execute(grouped):
+        if 0 <= index < n_arms:
+            counts[index] += n
+            if row is not None and 0 <= row < n_rows:
+                rows[index][row] += n
+    return counts, rows
 
 
 def _create_session(
@@ -151,19 +160,25 @@ def _create_session(
             study.practice.max_moves,
             study.practice.robot_color,
         )
+    arm_counts, latin_counts = _arm_counts(db, runtime)
     p = plan(
         seed=seed,
-        order_counts=_order_counts(db, runtime),
+        order_counts=arm_counts,
         policy_orders=runtime.policy_orders,
         test_mazes=runtime.test_mazes,
         fixed_positions=study.fixed_positions,
         robot_colors=study.robot_colors,
         shuffle_colors=study.shuffle_colors,
-        bias_orders=runtime.bias_orders,
+        bias_orders=runtime.condition_orders,
         bias_sampling=study.bias_sampling,
         solutions=runtime.solutions,
-        max_moves=study.max_moves,
+        # A firefighter grid has no terminal: its trajectory lasts the configured moves.
+        max_moves=study.firefighter_moves if runtime.kind == "firefighter" else study.max_moves,
         practice=practice,
+        arm_groups=runtime.arm_groups,
+        maze_order_mode=study.maze_order,
+        latin_counts=latin_counts,
+        one_robot=study.design == "between",
     )
     now = utcnow()
     sess = ParticipantSession(
@@ -186,6 +201,7 @@ def _create_session(
             maze_orders=p.maze_orders,
             robot_colors=p.robot_colors,
             seed=p.seed,
+            latin_row=p.latin_row,
         )
     )
     db.add_all(
@@ -200,6 +216,7 @@ def _create_session(
             robot_color=t.robot_color,
             cells=t.cells,
             actions=t.actions,
+            states=t.states,
         )
         for t in p.trials
     )

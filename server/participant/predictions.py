@@ -79,6 +79,7 @@ _SELECT_HOT_SESSION = (
 _PREDICTION_VALUES = (
     "client_id", "trajectory_id", "step", "cell", "predicted_action", "robot_action", "correct",
     "rt_ms", "onset_ts", "key_ts", "time_origin", "early_presses", "payload_hash", "received_at",
+    "state",
 )  # fmt: skip
 
 
@@ -142,7 +143,9 @@ def _hot_target(
     """The maze's target, after caching every maze of the session (one query, not one per maze)."""
     t = _trials.c
     rows = conn.execute(
-        select(t.id, t.block, t.maze_position, t.cells, t.actions).where(t.session_id == sess.id)
+        select(t.id, t.block, t.maze_position, t.cells, t.actions, t.states).where(
+            t.session_id == sess.id
+        )
     ).all()
     cache.remember(token_hash, sess.id, sess.public_id, rows)
     target = cache.target(token_hash, body.block, body.maze_position)
@@ -227,6 +230,7 @@ class PredictionOp:
             early_presses=body.early_presses,
             payload_hash=self.payload_hash,
             received_at=now,
+            state=traj.states[body.step] if traj.states is not None else None,
         )
 
     @staticmethod
@@ -238,7 +242,11 @@ class PredictionOp:
         ready: list[tuple[int, HotTarget]] = []
         for i, op in enumerate(ops):
             target = op.target()
-            if target is not None and op.body.step < len(target.trajectory.actions):
+            if (
+                target is not None
+                and op.body.step < len(target.trajectory.actions)
+                and op.body.key in op.runtime.action_names
+            ):
                 ready.append((i, target))
         rows = [ops[i].row(target, now) for i, target in ready]
         stored = hot.insert_prediction.inserted_each(dbapi.cursor(conn), rows)
@@ -268,6 +276,9 @@ class PredictionOp:
             raise FieldError(
                 "step", f"step {body.step} is outside this trajectory (steps 0..{n_steps - 1})"
             )
+        if body.key not in self.runtime.action_names:
+            keys = ", ".join(sorted(self.runtime.action_names))
+            raise FieldError("key", f"{body.key!r} is not a move of this study's robot ({keys})")
         now = utcnow()
         result: Ack | RaiseAfterCommit | None
         if hot.insert_prediction.inserted_each(cur, [self.row(target, now)]) == [True]:

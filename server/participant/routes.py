@@ -29,6 +29,7 @@ from server.participant.schemas import (
     PredictionIn,
     QuestionnaireIn,
     parse_json_body,
+    questionnaire_model,
 )
 from server.participant.sessions import participant_session
 
@@ -106,13 +107,23 @@ async def post_event(body: EventIn, request: Request, services: ServicesDep) -> 
     return _ack(await write(request, services, lambda db, s: writes.record_event(db, s, body)))
 
 
-@router.post("/questionnaire")
-async def post_questionnaire(
-    body: QuestionnaireIn, request: Request, services: ServicesDep
-) -> JSONResponse:
-    """The 3-item Likert questionnaire after a block."""
+# The questionnaire's fields are the study's items ([study.questionnaire] items): its body model
+# is built from them (schemas.questionnaire_model); the OpenAPI schema shows the paper's.
+QUESTIONNAIRE_BODY = {
+    "required": True,
+    "content": {"application/json": {"schema": QuestionnaireIn.model_json_schema()}},
+}
+
+
+@router.post("/questionnaire", openapi_extra={"requestBody": QUESTIONNAIRE_BODY})
+async def post_questionnaire(request: Request, services: ServicesDep) -> JSONResponse:
+    """The Likert questionnaire after a block: one field per item of the study."""
+    items = services.runtime.item_names
+    body = parse_json_body(questionnaire_model(items), await request.body())
     return _ack(
-        await write(request, services, lambda db, s: writes.record_questionnaire(db, s, body))
+        await write(
+            request, services, lambda db, s: writes.record_questionnaire(db, s, body, items)
+        )
     )
 
 

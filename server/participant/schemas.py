@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, TypeVar
+from functools import lru_cache
+from typing import Annotated, Any, Literal, TypeVar
 
 from fastapi.exceptions import RequestValidationError
 from pydantic import (
@@ -11,6 +12,7 @@ from pydantic import (
     Field,
     StringConstraints,
     ValidationError,
+    create_model,
     model_validator,
 )
 
@@ -20,7 +22,9 @@ ClientId = Annotated[
         pattern=r"^[0-9a-fA-F]{8}-[0-9a-fA-F]{4}-[0-9a-fA-F]{4}-[0-9a-fA-F]{4}-[0-9a-fA-F]{12}$"
     ),
 ]
-Key = Literal["up", "down", "left", "right"]
+# The arrow keys' moves, and the oriented robot's ↑ ← → (forward, turn left, turn right); which
+# of them a trial takes is its grid kind's (checked against the session: a 422 either way).
+Key = Literal["up", "down", "left", "right", "forward", "turn_left", "turn_right"]
 Block = Annotated[int, Field(ge=0, le=100)]
 Position = Annotated[int, Field(ge=0, le=1000)]
 Step = Annotated[int, Field(ge=0, le=100_000)]
@@ -78,11 +82,31 @@ class EventIn(Body):
 
 
 class QuestionnaireIn(Body):
+    """The paper's questionnaire; a study's own items get their own model (questionnaire_model),
+    with the same two fields and one Likert field per item, in the config's order."""
+
     client_id: ClientId
     block: Annotated[int, Field(ge=1, le=100)]
     anticipation: Likert
     logic: Likert
     surprise: Likert
+
+
+@lru_cache(maxsize=16)
+def questionnaire_model(items: tuple[str, ...]) -> type[Body]:
+    """The body of POST /api/questionnaire for these item names: {client_id, block, item: 1..7
+    for each item}, strict and extra="forbid" like every body (the paper's items: QuestionnaireIn
+    itself). Names are snake_case identifiers (study/config.py refuses others)."""
+    if items == ("anticipation", "logic", "surprise"):
+        return QuestionnaireIn
+    fields: dict[str, Any] = {name: (Likert, ...) for name in items}
+    return create_model(
+        "QuestionnaireIn",
+        __base__=Body,
+        client_id=(ClientId, ...),
+        block=(Annotated[int, Field(ge=1, le=100)], ...),
+        **fields,
+    )
 
 
 class FinalIn(Body):

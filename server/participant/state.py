@@ -80,7 +80,7 @@ def session_state(
             sess.token_hash,
             sess.id,
             sess.public_id,
-            ((t.id, t.block, t.maze_position, t.cells, t.actions) for t in trajectories),
+            ((t.id, t.block, t.maze_position, t.cells, t.actions, t.states) for t in trajectories),
         )
     answered = _answered(db, sess)
     colors_used = sorted({t.robot_color for t in trajectories})
@@ -92,7 +92,9 @@ def session_state(
             "maze": t.maze,
             "robot_color": t.robot_color,
             "layout": list(runtime.grids[t.maze].rows),
+            "kind": runtime.grids[t.maze].kind,  # maze | firefighter | oriented
             "cells": t.cells,
+            "states": t.states,  # state keys (tank, heading) beside cells; null for mazes
             "actions": t.actions,
             "answered": answered.get(t.id, []),
         }

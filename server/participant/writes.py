@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import secrets
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from datetime import datetime
 from typing import Any
 
@@ -32,9 +32,10 @@ from server.db.models import (
 from server.errors import Conflict, FieldError, Incomplete
 from server.participant.gates import check_open, check_writable
 from server.participant.idempotency import Ack, payload_hash, stored_verdict
-from server.participant.schemas import EventIn, FinalIn, QuestionnaireIn
+from server.participant.schemas import Body, EventIn, FinalIn
 from server.participant.sessions import touch
 from server.participant.state import missing_responses, n_blocks, redirect_url
+from server.study.config import PAPER_ITEMS
 from server.study.runtime import StudyRuntime
 
 log = logging.getLogger(__name__)
@@ -175,27 +176,38 @@ def record_event(db: Session, sess: ParticipantSession, body: EventIn) -> Ack:
     )
 
 
-def record_questionnaire(db: Session, sess: ParticipantSession, body: QuestionnaireIn) -> Ack:
+def record_questionnaire(
+    db: Session,
+    sess: ParticipantSession,
+    body: Body,
+    items: Sequence[str] = PAPER_ITEMS,
+) -> Ack:
+    """One block's answers: every item in `answers` (the config's order); the paper's three
+    items also in their own columns, which stay NULL for an item the study does not ask."""
     check_writable(sess)
     payload = body.model_dump(mode="json")
-    payload["client_id"] = client_id = body.client_id.lower()
+    payload["client_id"] = client_id = payload["client_id"].lower()
+    block: int = payload["block"]
     n = n_blocks(sess)
-    if not 1 <= body.block <= n:
-        raise FieldError("block", f"block {body.block} is not a block of this session (1..{n})")
+    if not 1 <= block <= n:
+        raise FieldError("block", f"block {block} is not a block of this session (1..{n})")
     assignment = sess.assignment
     assert assignment is not None
+
+    answers = {name: int(payload[name]) for name in items}
 
     def insert(now: datetime) -> None:
         db.add(
             QuestionnaireResponse(
                 client_id=client_id,
                 session_id=sess.id,
-                block=body.block,
-                policy=assignment.policy_order[body.block - 1],
-                robot_color=assignment.robot_colors[body.block - 1],
-                anticipation=body.anticipation,
-                logic=body.logic,
-                surprise=body.surprise,
+                block=block,
+                policy=assignment.policy_order[block - 1],
+                robot_color=assignment.robot_colors[block - 1],
+                anticipation=answers.get("anticipation"),
+                logic=answers.get("logic"),
+                surprise=answers.get("surprise"),
+                answers=answers,
                 payload_hash=payload_hash(payload),
                 received_at=now,
             )
@@ -205,7 +217,7 @@ def record_questionnaire(db: Session, sess: ParticipantSession, body: Questionna
         db,
         sess,
         endpoint="questionnaire",
-        natural_key=f"questionnaire block={body.block}",
+        natural_key=f"questionnaire block={block}",
         payload=payload,
         by_client_id=lambda: db.scalars(
             select(QuestionnaireResponse).where(QuestionnaireResponse.client_id == client_id)
@@ -213,7 +225,7 @@ def record_questionnaire(db: Session, sess: ParticipantSession, body: Questionna
         by_natural_key=lambda: db.scalars(
             select(QuestionnaireResponse).where(
                 QuestionnaireResponse.session_id == sess.id,
-                QuestionnaireResponse.block == body.block,
+                QuestionnaireResponse.block == block,
             )
         ).one_or_none(),
         stored_hash=lambda row: row.payload_hash,
@@ -234,7 +246,8 @@ def record_final(
     genders = [g.value for g in final.genders]
     if body.gender not in genders:
         raise FieldError("gender", f"one of {', '.join(genders)}")
-    colors = list(sess.assignment.robot_colors) if sess.assignment else []
+    # The session's robots, each once (a between-subject session shows one robot every block).
+    colors = list(dict.fromkeys(sess.assignment.robot_colors)) if sess.assignment else []
     for name in ("rank_anticipation", "rank_logic"):
         ranking = getattr(body, name)
         if sorted(ranking) != sorted(colors):

@@ -10,8 +10,7 @@ import hashlib
 import re
 import tomllib
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
-from itertools import permutations
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
@@ -24,20 +23,26 @@ from pydantic import (
     model_validator,
 )
 
+from server.study.design import Arm, design_arms
 from solver import (
+    GRID_TABLES,
     POLICY_NAMES,
+    Condition,
     Grid,
     LayoutError,
     SolverConfigError,
+    config_conditions,
     config_grid,
     config_orders,
     parse_grid,
     solve_options,
 )
+from solver.conditions import DEFAULT_CONDITIONS
 
 T = TypeVar("T")
 
 Name = Annotated[str, StringConstraints(pattern=r"^[A-Za-z][A-Za-z0-9_\-]{0,49}$")]
+CONDITION_NAME_MAX = 30  # trajectories.policy and questionnaire_responses.policy are String(30)
 Html = Annotated[str, StringConstraints(max_length=20_000)]
 
 
@@ -54,8 +59,14 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
+# Item names become request fields, database JSON keys and export columns: snake_case only.
+ItemName = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]{0,49}$")]
+RESERVED_ITEM_NAMES = ("client_id", "block")
+PAPER_ITEMS = ("anticipation", "logic", "surprise")  # the columns questionnaire_responses has
+
+
 class Item(_Strict):
-    name: Name
+    name: ItemName
     text: Annotated[str, StringConstraints(min_length=1, max_length=500)]
 
 
@@ -91,7 +102,8 @@ class Texts(_Strict):
 
 
 class Questionnaire(_Strict):
-    """The Likert items after each block; the schema fixes the names anticipation/logic/surprise."""
+    """The Likert items after each block: the study's own, in the order they are asked (the
+    paper's anticipation/logic/surprise also fill their own columns)."""
 
     likert_labels: list[Annotated[str, StringConstraints(min_length=1, max_length=100)]]
     items: list[Item]
@@ -103,10 +115,14 @@ class Questionnaire(_Strict):
                 f"likert_labels: 7 labels needed (a 7-point scale), got {len(self.likert_labels)}"
             )
         names = [i.name for i in self.items]
-        if sorted(names) != ["anticipation", "logic", "surprise"]:
-            raise ValueError(
-                f"items: anticipation, logic, surprise needed (each once), got {names}"
-            )
+        if not 1 <= len(names) <= 20:
+            raise ValueError(f"items: 1 to 20 items needed, got {len(names)}")
+        twice = [n for i, n in enumerate(names) if n in names[:i]]
+        if twice:
+            raise ValueError(f"items: {twice[0]!r} is listed twice")
+        reserved = [n for n in names if n in RESERVED_ITEM_NAMES]
+        if reserved:
+            raise ValueError(f"items: {reserved[0]!r} is a field of the request, not an item name")
         return self
 
 
@@ -133,19 +149,28 @@ class StudySection(_Strict):
 
     id: Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,99}$")]
     title: Annotated[str, StringConstraints(min_length=1, max_length=200)]
-    policies: list[str]  # one per block
-    policy_orders: list[list[str]] = []  # empty -> every permutation of policies
-    # How sessions count when picking the least-used policy order: every session ("all"), only
+    # The study's conditions ([conditions.NAME] tables or bare policy names); `policies` is the
+    # paper's key for the same list. Neither: the paper's mdp_s, mdp_b, pred_action.
+    conditions: list[str] | None = None
+    policies: list[str] | None = None
+    design: Literal["within", "between", "mixed"] = "within"
+    groups: list[list[str]] = []  # mixed: the groups of conditions, one group per participant
+    blocks: int | None = Field(None, ge=1, le=20)  # between: blocks per participant (default 1)
+    policy_orders: list[list[str]] = []  # within: empty -> every permutation of the conditions
+    # How sessions count when picking the least-used arm: every session ("all"), only
     # completed ones ("completed"), or completed + in progress seen within abandon_after_minutes.
     order_balance: Literal["all", "completed", "completed_or_active"] = "completed_or_active"
     abandon_after_minutes: int = Field(60, ge=1, le=100_000)
     test_mazes: list[Name]
     fixed_positions: dict[str, int] = {}  # maze -> 1-based position in every block
+    maze_order: Literal["shuffle", "fixed", "latin"] = "shuffle"  # within a block
     bias_sampling: Literal["uniform", "balanced"] = "balanced"
     robot_colors: list[Name]
     shuffle_colors: bool = True
     colors: dict[str, Annotated[str, StringConstraints(pattern=r"^#[0-9a-fA-F]{6}$")]]
     max_moves: int = Field(500, ge=1, le=100_000)  # safety cap on a sampled test trajectory
+    # A firefighter trajectory's length: the domain has no terminal state.
+    firefighter_moves: int = Field(30, ge=1, le=10_000)
     move_delay_ms: int = Field(300, ge=0, le=10_000)
     feedback: bool = False
     fullscreen: bool = True
@@ -162,28 +187,71 @@ class StudySection(_Strict):
     questionnaire: Questionnaire
     final: Final
 
+    @property
+    def condition_field(self) -> str:
+        """The key the condition names come from: "conditions" or "policies"."""
+        return "policies" if self.conditions is None and self.policies is not None else "conditions"
+
+    @property
+    def condition_names(self) -> list[str]:
+        """The study's conditions, in the config's order (the paper's three by default)."""
+        if self.conditions is not None:
+            return list(self.conditions)
+        if self.policies is not None:
+            return list(self.policies)
+        return list(DEFAULT_CONDITIONS)
+
+    @property
+    def arms(self) -> tuple[Arm, ...]:
+        """The design's arms (server/study/design.py); order_index indexes this."""
+        return design_arms(
+            self.design,
+            self.condition_names,
+            groups=self.groups,
+            blocks=self.blocks or 1,
+            orders=self.policy_orders,
+        )
+
+    @property
+    def orders(self) -> list[tuple[str, ...]]:
+        """The balanced condition sequences, one per arm (within: the policy orders)."""
+        return [a.conditions for a in self.arms]
+
+    @property
+    def blocks_needed(self) -> int:
+        """The most blocks a session has with distinct robots (one robot in between)."""
+        if self.design == "between":
+            return 1
+        if self.design == "mixed":
+            return max((len(g) for g in self.groups), default=1)
+        return len(self.condition_names)
+
     @model_validator(mode="after")
     def _check(self) -> StudySection:
-        if not self.policies:
-            raise ValueError("policies: at least one block policy is needed")
-        for p in self.policies:
-            if p not in POLICY_NAMES:
+        if self.conditions is not None and self.policies is not None:
+            raise ValueError("conditions: give conditions or policies (the same list), not both")
+        names = self.condition_names
+        where = self.condition_field
+        if not names:
+            raise ValueError(f"{where}: at least one condition is needed")
+        for name in names:
+            if len(name) > CONDITION_NAME_MAX:
                 raise ValueError(
-                    f"policies: unknown policy {p!r}; expected one of {', '.join(POLICY_NAMES)}"
+                    f"{where}: {name!r} is longer than {CONDITION_NAME_MAX} characters (stored"
+                    " with every trial)"
                 )
-        if len(set(self.policies)) != len(self.policies):
-            raise ValueError(f"policies: each policy once per participant, got {self.policies}")
-        for i, order in enumerate(self.policy_orders):
-            if sorted(order) != sorted(self.policies):
-                raise ValueError(
-                    f"policy_orders[{i}]: {order} is not a permutation of {self.policies}"
-                )
+        self._check_design(names, where)
         if not self.test_mazes or len(set(self.test_mazes)) != len(self.test_mazes):
             raise ValueError(
                 f"test_mazes: non-empty, no maze twice in a block, got {self.test_mazes}"
             )
         n = len(self.test_mazes)
         seen: dict[int, str] = {}
+        if self.fixed_positions and self.maze_order == "fixed":
+            raise ValueError(
+                'fixed_positions: not with maze_order = "fixed" (the test_mazes order is every'
+                " block's order)"
+            )
         for maze, pos in self.fixed_positions.items():
             if maze not in self.test_mazes:
                 raise ValueError(f"fixed_positions: {maze} is not one of test_mazes")
@@ -192,11 +260,10 @@ class StudySection(_Strict):
             if pos in seen:
                 raise ValueError(f"fixed_positions: {seen[pos]} and {maze} both at position {pos}")
             seen[pos] = maze
-        if len(self.robot_colors) < len(self.policies) or len(set(self.robot_colors)) != len(
-            self.robot_colors
-        ):
+        needed = self.blocks_needed
+        if len(self.robot_colors) < needed or len(set(self.robot_colors)) != len(self.robot_colors):
             raise ValueError(
-                f"robot_colors: {len(self.policies)} distinct colors needed (one per block), "
+                f"robot_colors: {needed} distinct colors needed (one per block), "
                 f"got {self.robot_colors}"
             )
         for c in [*self.robot_colors, self.practice.robot_color]:
@@ -210,12 +277,38 @@ class StudySection(_Strict):
             raise ValueError("completion_redirect: must be an http(s) URL template with {code}")
         return self
 
-    @property
-    def orders(self) -> list[tuple[str, ...]]:
-        """The balanced policy orders (explicit, or every permutation in a stable order)."""
-        if self.policy_orders:
-            return [tuple(o) for o in self.policy_orders]
-        return list(permutations(self.policies))
+    def _check_design(self, names: list[str], where: str) -> None:
+        """The design's own keys: policy_orders (within), blocks (between), groups (mixed)."""
+        if self.design != "within" and self.policy_orders:
+            raise ValueError(f'policy_orders: only for design = "within" (this is {self.design})')
+        if self.design != "between" and self.blocks is not None:
+            raise ValueError(f'blocks: only for design = "between" (this is {self.design})')
+        if self.design != "mixed" and self.groups:
+            raise ValueError(f'groups: only for design = "mixed" (this is {self.design})')
+        if self.design == "within":
+            if len(set(names)) != len(names):
+                raise ValueError(f"{where}: each condition once per participant, got {names}")
+            for i, order in enumerate(self.policy_orders):
+                if sorted(order) != sorted(names):
+                    raise ValueError(f"policy_orders[{i}]: {order} is not a permutation of {names}")
+        if self.design == "mixed":
+            if len(self.groups) < 2:
+                raise ValueError(
+                    'groups: at least 2 groups for design = "mixed" (one group is "within")'
+                )
+            seen: list[frozenset[str]] = []
+            for i, group in enumerate(self.groups):
+                if not group or len(set(group)) != len(group):
+                    raise ValueError(f"groups[{i}]: non-empty, each condition once, got {group}")
+                unknown = [c for c in group if c not in names]
+                if unknown:
+                    raise ValueError(f"groups[{i}]: {unknown[0]!r} is not one of {where} {names}")
+                if frozenset(group) in seen:
+                    raise ValueError(f"groups[{i}]: {group} is already a group")
+                seen.append(frozenset(group))
+            unused = [c for c in names if not any(c in g for g in self.groups)]
+            if unused:
+                raise ValueError(f"groups: {unused[0]!r} is in no group")
 
 
 class AnalysisSection(_Strict):
@@ -241,15 +334,20 @@ class StudyConfig(BaseModel):
 
 @dataclass(frozen=True)
 class LoadedConfig:
-    """A validated config: its text and hash, the model, parsed grids, the mdp_b orders."""
+    """A validated config: its text and hash, the model, parsed grids, the conditions and their
+    mdp_b orders."""
 
     path: Path
     text: str
     content_hash: str
     config: StudyConfig
     grids: Mapping[str, Grid]  # test mazes + the practice maze
-    bias_orders: tuple[str, ...]
-    solve_options: Mapping[str, Any]  # keyword arguments of solve_policy for maze grids
+    bias_orders: tuple[str, ...]  # every mdp_b ordering the study's conditions use, in order
+    solve_options: Mapping[str, Any]  # keyword arguments of solve_policy for the study's grids
+    conditions: tuple[Condition, ...] = ()  # the study's conditions, in the config's order
+    kind: str = "maze"  # the grid kind of every test maze and the practice: maze, firefighter...
+    condition_orders: Mapping[str, tuple[str, ...]] = field(default_factory=dict)  # mdp_b only
+    condition_tables: frozenset[str] = frozenset()  # conditions with a [conditions.NAME] table
 
     @property
     def config_id(self) -> str:
@@ -291,38 +389,42 @@ def load_config(path: Path | str) -> LoadedConfig:
 
     grids: dict[str, Grid] = {}
     for name in study.test_mazes:
-        if name not in config.mazes:
-            known = ", ".join(sorted(config.mazes)) or "none"
+        if not any(isinstance(data.get(t), dict) and name in data[t] for t in GRID_TABLES):
+            known = [n for t in GRID_TABLES for n in (data.get(t) or {})]
             raise ConfigError(
-                path, "study.test_mazes", f"no [mazes.{name}] table (the file has {known})"
+                path,
+                "study.test_mazes",
+                f"no [mazes.{name}], [firefighter.{name}] or [oriented.{name}] table (the file"
+                f" has {', '.join(known) or 'none'})",
             )
         grids[name] = _solver_call(path, config_grid, data, name)
+    kinds = sorted({g.kind for g in grids.values()})
+    if len(kinds) > 1:
+        raise ConfigError(
+            path,
+            "study.test_mazes",
+            f"every test maze is of one kind (one task per study), got {' and '.join(kinds)}"
+            f" grids: {', '.join(f'{n} ({g.kind})' for n, g in grids.items())}",
+        )
+    kind = kinds[0]
     if study.practice.enabled:
-        p = study.practice
-        if p.layout is not None:
-            grids[p.maze] = _practice_grid(path, p.layout, p.start, p.maze)
-        elif p.maze in config.mazes:
-            grids[p.maze] = _solver_call(path, config_grid, data, p.maze)
-            if p.start is not None:  # the practice's own start overrides the table's
-                layout = config.mazes[p.maze]["layout"]
-                grids[p.maze] = _practice_grid(path, layout, p.start, p.maze)
-        else:
-            raise ConfigError(
-                path, "study.practice", f"maze {p.maze} has no layout and no [mazes.{p.maze}]"
-            )
-        if p.maze in study.test_mazes:
-            raise ConfigError(path, "study.practice.maze", f"{p.maze} is also a test maze")
+        grids[study.practice.maze] = _practice(path, data, config, kind)
 
-    bias_orders: tuple[str, ...] = ()
-    if "mdp_b" in study.policies:
-        if not config.mdp_b.get("orders"):
+    conditions = _solver_call(path, config_conditions, data)
+    condition_orders: dict[str, tuple[str, ...]] = {}
+    for c in conditions:
+        if c.policy != "mdp_b":
+            continue
+        if c.name == "mdp_b" and kind != "oriented" and not config.mdp_b.get("orders"):
+            # The paper's orderings are not published: a study names its own (docs/solver.md).
             raise ConfigError(
                 path, "mdp_b.orders", "mdp_b is a block policy but no orderings are given"
             )
-        bias_orders = _solver_call(path, config_orders, data)
-        # A study rule, beyond the solver's: balanced sampling draws each ordering equally.
-        if len(set(bias_orders)) != len(bias_orders):
-            raise ConfigError(path, "mdp_b.orders", f"an ordering is listed twice: {bias_orders}")
+        keys = _solver_call(path, c.solver_keys, kind)
+        condition_orders[c.name] = tuple(k.split(":", 1)[1] for k in keys)
+    if config.mdp_b:
+        _solver_call(path, config_orders, data, kind)  # validated even when no condition uses it
+    bias_orders = tuple(dict.fromkeys(o for orders in condition_orders.values() for o in orders))
 
     return LoadedConfig(
         path=path,
@@ -331,8 +433,38 @@ def load_config(path: Path | str) -> LoadedConfig:
         config=config,
         grids=grids,
         bias_orders=bias_orders,
-        solve_options=_solver_call(path, solve_options, data, "maze"),
+        solve_options=_solver_call(path, solve_options, data, kind),
+        conditions=conditions,
+        kind=kind,
+        condition_orders=condition_orders,
+        condition_tables=frozenset(data.get("conditions") or {}),
     )
+
+
+def _practice(path: Path, data: dict[str, Any], config: StudyConfig, kind: str) -> Grid:
+    """The practice maze: its own layout ([study.practice] layout/start, parsed as the study's
+    kind) or a grid table of that name; of the same kind as the test mazes (the same task)."""
+    p = config.study.practice
+    if p.maze in config.study.test_mazes:
+        raise ConfigError(path, "study.practice.maze", f"{p.maze} is also a test maze")
+    if p.layout is not None:
+        grid = _practice_grid(path, p.layout, p.start, p.maze, kind)
+    elif any(isinstance(data.get(t), dict) and p.maze in data[t] for t in GRID_TABLES):
+        grid = _solver_call(path, config_grid, data, p.maze)
+        if p.start is not None:  # the practice's own start overrides the table's
+            grid = _practice_grid(path, "\n".join(grid.rows), p.start, p.maze, grid.kind)
+    else:
+        raise ConfigError(
+            path, "study.practice", f"maze {p.maze} has no layout and no [mazes.{p.maze}]"
+        )
+    if grid.kind != kind:
+        raise ConfigError(
+            path,
+            "study.practice.maze",
+            f"{p.maze} is a {grid.kind} grid but the test mazes are {kind} grids (the practice"
+            " teaches the same task)",
+        )
+    return grid
 
 
 def _solver_call(path: Path, reader: Callable[..., T], *args: Any) -> T:
@@ -351,9 +483,9 @@ def _solver_call(path: Path, reader: Callable[..., T], *args: Any) -> T:
         raise ConfigError(path, key, message) from e
 
 
-def _practice_grid(path: Path, layout: str, start: str | None, name: str) -> Grid:
+def _practice_grid(path: Path, layout: str, start: str | None, name: str, kind: str) -> Grid:
     """The practice maze's own layout ([study.practice] layout/start: not a solver table)."""
     try:
-        return parse_grid(layout, kind="maze", start=start, name=name)
+        return parse_grid(layout, kind=kind, start=start, name=name)
     except (LayoutError, ValueError) as e:
         raise ConfigError(path, "study.practice.layout", str(e)) from e

@@ -6,14 +6,23 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 
 import numpy as np
 
-from server.study.config import LoadedConfig, StudyConfig
-from solver import Grid, PolicySolution, solve_policies
+from server.study.config import ConfigError, LoadedConfig, StudyConfig
+from solver import (
+    KIND_ACTIONS,
+    Condition,
+    Grid,
+    IllDefinedProblemError,
+    NotConvergedError,
+    PolicySolution,
+    solve_conditions,
+    solve_policies,
+)
 
 log = logging.getLogger(__name__)
 
@@ -29,18 +38,41 @@ class StudyRuntime:
     config_path: Path
     config: StudyConfig
     grids: Mapping[str, Grid]  # test mazes and the practice maze
-    solutions: Mapping[tuple[str, str], PolicySolution]  # (maze, policy_key) -> solution
-    bias_orders: tuple[str, ...]  # mdp_b orderings, e.g. ("urdl", "rudl", "drul", "lurd")
-    policies: tuple[str, ...]  # block policies, e.g. ("mdp_s", "mdp_b", "pred_action")
-    policy_orders: tuple[tuple[str, ...], ...]  # the balanced orders; order_index indexes this
+    # (maze, key) -> solution; key = the condition's name, or "NAME:ORDER" for each ordering of
+    # an mdp_b condition ("mdp_b:urdl" for the paper's bare mdp_b)
+    solutions: Mapping[tuple[str, str], PolicySolution]
+    bias_orders: tuple[str, ...]  # every mdp_b ordering in use, e.g. ("urdl", "rudl", ...)
+    policies: tuple[str, ...]  # the conditions' names, e.g. ("mdp_s", "mdp_b", "pred_action")
+    policy_orders: tuple[tuple[str, ...], ...]  # the design's arms; order_index indexes this
     test_mazes: tuple[str, ...]
     practice_maze: str | None
     practice_policy: str | None
+    conditions: tuple[Condition, ...] = ()  # the study's conditions, in the config's order
+    kind: str = "maze"  # the study's grid kind (test mazes and practice)
+    condition_orders: Mapping[str, tuple[str, ...]] = field(default_factory=dict)  # mdp_b
+    arm_groups: tuple[int, ...] = ()  # the design group of each arm (policy_orders)
+    # The keys a participant may send: the actions of the study's grid kind (read per prediction)
+    action_names: frozenset[str] = frozenset(KIND_ACTIONS["maze"])
+
+    @property
+    def design(self) -> str:
+        return self.config.study.design
+
+    @property
+    def labels(self) -> dict[str, str]:
+        """Condition name -> the label shown to the researcher (MDP-s, MDP-b, pOAMDP...)."""
+        return {c.name: c.label for c in self.conditions}
+
+    @property
+    def item_names(self) -> tuple[str, ...]:
+        """The questionnaire's item names, in the config's order."""
+        return tuple(i.name for i in self.config.study.questionnaire.items)
 
     def policy_keys(self, policy: str) -> tuple[str, ...]:
-        """Solver keys behind a block policy: mdp_b -> every configured mdp_b:ORDER, else itself."""
-        if policy == "mdp_b":
-            return tuple(f"mdp_b:{o}" for o in self.bias_orders)
+        """Solution keys behind a condition: NAME:ORDER per mdp_b ordering, else the name."""
+        orders = self.condition_orders.get(policy)
+        if orders:
+            return tuple(f"{policy}:{o}" for o in orders)
         return (policy,)
 
     def _solutions(self, maze: str, policy: str) -> list[PolicySolution]:
@@ -73,23 +105,61 @@ def _mean_dicts(dicts: list[Mapping[str, float]]) -> dict[str, float]:
     return {k: float(np.mean([d[k] for d in dicts])) for k in keys}
 
 
+def solution_key(condition: str, solver_key: str) -> str:
+    """The runtime's key of a condition's solution: NAME:ORDER for an mdp_b ordering, else NAME."""
+    if solver_key.startswith("mdp_b:"):
+        return f"{condition}:{solver_key.removeprefix('mdp_b:')}"
+    return condition
+
+
 def solve_all(loaded: LoadedConfig) -> dict[tuple[str, str], PolicySolution]:
-    """Every (maze, policy_key) a session can draw, solved once at startup (never on a request):
-    one solve_policies call per grid, so each grid's model and task are built once."""
+    """Every (maze, key) a session can draw, solved once at startup (never on a request): one
+    solve_conditions call per test grid, so each grid's model and task are built once per set of
+    options. A condition that is ill-defined on a maze stops the start (ConfigError)."""
     study = loaded.config.study
-    keys: list[str] = []
-    for p in study.policies:
-        keys += [f"mdp_b:{o}" for o in loaded.bias_orders] if p == "mdp_b" else [p]
-    wanted: dict[str, list[str]] = {maze: list(keys) for maze in study.test_mazes}
-    if study.practice.enabled:
-        wanted.setdefault(study.practice.maze, []).append(study.practice.policy)
     out: dict[tuple[str, str], PolicySolution] = {}
     t0 = time.perf_counter()
-    for maze, policy_keys in wanted.items():
-        solved = solve_policies(loaded.grids[maze], policy_keys, **loaded.solve_options)
-        out.update(((maze, key), sol) for key, sol in solved.items())
+    for maze in study.test_mazes:
+        grid = loaded.grids[maze]
+        solved = _solve_conditions(loaded, grid)
+        out.update(((maze, solution_key(c, k)), sol) for (c, k), sol in solved.items())
+    if study.practice.enabled:
+        p = study.practice
+        practice = solve_policies(loaded.grids[p.maze], [p.policy], **loaded.solve_options)
+        out[(p.maze, p.policy)] = practice[p.policy]
     log.info("solved %d (maze, policy) pairs in %.2f s", len(out), time.perf_counter() - t0)
     return out
+
+
+def _solve_conditions(loaded: LoadedConfig, grid: Grid) -> dict[tuple[str, str], PolicySolution]:
+    try:
+        return solve_conditions(grid, loaded.conditions, loaded.solve_options)
+    except (IllDefinedProblemError, NotConvergedError):
+        pass
+    # Which condition: each alone (only on this failure path, so the shared solves stay shared).
+    for c in loaded.conditions:
+        try:
+            solve_conditions(grid, [c], loaded.solve_options)
+        except (IllDefinedProblemError, NotConvergedError) as exc:
+            problem = "ill-defined" if isinstance(exc, IllDefinedProblemError) else "not solved"
+            reason = str(exc).split(f"on grid {grid.name}: ", 1)[-1]
+            study = loaded.config.study
+            if c.name in loaded.condition_tables:
+                key, what = f"conditions.{c.name}", "policy"
+            else:
+                key, what = f"study.{study.condition_field}", c.name
+            raise ConfigError(
+                loaded.path,
+                key,
+                f"{what}: {c.policy} is {problem} on maze {grid.name} with these options"
+                f" ({_options(c, loaded)}): {reason}",
+            ) from exc
+    raise AssertionError("unreachable: the conditions failed together, yet each alone solved")
+
+
+def _options(c: Condition, loaded: LoadedConfig) -> str:
+    opts = {**loaded.solve_options, **c.solve_kwargs()}
+    return ", ".join(f"{k} = {v:g}" for k, v in sorted(opts.items()))
 
 
 def build_runtime(
@@ -107,9 +177,14 @@ def build_runtime(
         grids=MappingProxyType(dict(loaded.grids)),
         solutions=MappingProxyType(solutions),
         bias_orders=loaded.bias_orders,
-        policies=tuple(study.policies),
-        policy_orders=tuple(tuple(o) for o in study.orders),
+        policies=tuple(c.name for c in loaded.conditions),
+        policy_orders=tuple(a.conditions for a in study.arms),
         test_mazes=tuple(study.test_mazes),
         practice_maze=practice.maze if practice else None,
         practice_policy=practice.policy if practice else None,
+        conditions=loaded.conditions,
+        kind=loaded.kind,
+        condition_orders=MappingProxyType(dict(loaded.condition_orders)),
+        arm_groups=tuple(a.group for a in study.arms),
+        action_names=frozenset(KIND_ACTIONS[loaded.kind]),
     )

@@ -30,7 +30,7 @@ def test_cached_mazes_leave_the_collectors_lists() -> None:
     target = cache.target("token-hash", 1, 3)
     assert target is not None
     assert (target.session_id, target.session_public_id) == (7, "pub")
-    assert target.trajectory == (13, ("A1", "A2", "B2"), ("down", "right"))
+    assert target.trajectory == (13, ("A1", "A2", "B2"), ("down", "right"), None)
     assert cache.target("token-hash", 2, 0) is None
     assert cache.target("other", 1, 3) is None
 
