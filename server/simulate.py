@@ -3,16 +3,20 @@ server module and never touches the database; it lives in server/ only so that
 `python -m server.simulate` runs wherever the server is installed.
 
     python -m server.simulate --url http://127.0.0.1:8000 --participants 20 [--observer model]
-                              [--seed 0] [--concurrency 10] [--timeout 600]
+                              [--softmax-tau T] [--seed 0] [--concurrency 10] [--timeout 600]
 
 Each participant has its own cookie jar: GET /?participant=ID, consent, every step of every trial
 (client UUIDs, retried with the same UUID on transport errors and 5xx), the questionnaire after
 each block, the final questionnaire, complete. Observers:
 
 - model:  the paper's observer model, uniformly among the argmax of mdp_s: the solver's
-          observer_psi for the layout received from GET /api/session (parsed and solved here).
-- biased: the first observer_psi action in a fixed order (urdl).
-- random: any of the four keys.
+          observer_psi for the layout received from GET /api/session (parsed and solved here,
+          as the trial's grid kind: maze, firefighter or oriented; keyed by the robot's state,
+          its tank or heading included). With --softmax-tau T: the Background's Boltzmann
+          observer instead, a prediction drawn from pi(a|s) ~ exp(Q(s, a) / T) over the task's Q
+          (T -> 0 is the uniform argmax again; a large T answers nearly at random).
+- biased: the first observer_psi action in a fixed order (urdl; flr for the oriented robot).
+- random: any of the trial's keys (four arrows; forward, turn_left, turn_right when oriented).
 
 Response times are human-like: lognormal around 450 ms, with ~5 % "reflex" answers < 150 ms.
 Timestamps follow a simulated performance clock; nothing sleeps, so a run is bounded by the
@@ -37,9 +41,13 @@ import numpy as np
 from solver import parse_grid, solve_policy
 
 ACTION_KEYS = ("up", "right", "down", "left")
+ORIENTED_KEYS = ("forward", "turn_left", "turn_right")
 ORDER_NAMES = {"u": "up", "r": "right", "d": "down", "l": "left"}
+ORIENTED_ORDER_NAMES = {"f": "forward", "l": "turn_left", "r": "turn_right"}
 OBSERVERS = ("model", "biased", "random")
 RETRIES = 8
+# Q values this close to their row's maximum are ties (the solver's VI accuracy; docs/solver.md).
+Q_TIE = 1e-6
 
 
 @dataclass
@@ -70,39 +78,77 @@ class SimulationReport:
         }
 
 
-class Observer:
-    """Predicts the robot's next move from the layout and the robot's cell."""
+@dataclass(frozen=True)
+class _Model:
+    """The observer's view of one trial's grid: mdp_s's argmax sets and the task's Q, by state."""
 
-    def __init__(self, kind: str, rng: np.random.Generator, order: str = "urdl") -> None:
+    psi: dict[str, list[str]]
+    q: dict[str, dict[str, float]]
+
+
+class Observer:
+    """Predicts the robot's next move from the trial (layout, kind) and the robot's state."""
+
+    def __init__(
+        self,
+        kind: str,
+        rng: np.random.Generator,
+        order: str = "urdl",
+        softmax_tau: float | None = None,
+    ) -> None:
         if kind not in OBSERVERS:
             raise ValueError(f"observer must be one of {', '.join(OBSERVERS)}")
+        if softmax_tau is not None and not (math.isfinite(softmax_tau) and softmax_tau > 0):
+            raise ValueError(f"softmax_tau must be a number > 0, got {softmax_tau!r}")
         self.kind = kind
         self.rng = rng
         self.order = [ORDER_NAMES[c] for c in order]
-        self._psi: dict[str, dict[str, list[str]] | None] = {}
+        self.softmax_tau = softmax_tau
+        self._models: dict[tuple[str, ...], _Model | None] = {}
 
-    def psi(self, layout: list[str]) -> dict[str, list[str]] | None:
-        key = "\n".join(layout)
-        if key not in self._psi:
+    def model(self, trial: dict[str, Any]) -> _Model | None:
+        """The solved grid of a trial (cached per layout, kind and start state)."""
+        grid_kind = trial.get("kind", "maze")
+        layout = "\n".join(trial["layout"])
+        start = trial["states"][0] if trial.get("states") else trial["cells"][0]
+        key = (layout, grid_kind, start)
+        if key not in self._models:
             try:
-                grid = parse_grid(key, kind="maze")
-                self._psi[key] = solve_policy(grid, "mdp_s").observer_psi
+                heading = start.split(":")[1] if grid_kind == "oriented" else None
+                grid = parse_grid(
+                    layout, kind=grid_kind, start=trial["cells"][0], start_heading=heading
+                )
+                sol = solve_policy(grid, "mdp_s")
+                self._models[key] = _Model(sol.observer_psi, sol.task_q)
             except Exception:  # noqa: BLE001 - a layout the solver refuses: fall back to random
-                self._psi[key] = None
-        return self._psi[key]
+                self._models[key] = None
+        return self._models[key]
 
-    def predict(self, layout: list[str], cell: str) -> str:
+    def predict(self, trial: dict[str, Any], step: int) -> str:
+        """The key pressed at `step` of `trial` (one entry of GET /api/session `trials`)."""
+        oriented = trial.get("kind") == "oriented"
+        keys = ORIENTED_KEYS if oriented else ACTION_KEYS
         if self.kind == "random":
-            return ACTION_KEYS[int(self.rng.integers(4))]
-        psi = self.psi(layout)
-        options = (psi or {}).get(cell) or list(ACTION_KEYS)
+            return keys[int(self.rng.integers(len(keys)))]
+        model = self.model(trial)
+        state = trial["states"][step] if trial.get("states") else trial["cells"][step]
+        if self.kind == "model" and self.softmax_tau is not None and model is not None:
+            q = model.q.get(state)
+            if q:
+                return self._softmax(q)
+        options = ((model.psi if model else {}).get(state)) or list(keys)
         if self.kind == "biased":
-            return (
-                next(a for a in self.order if a in options)
-                if set(options) & set(self.order)
-                else options[0]
-            )
+            order = [ORIENTED_ORDER_NAMES[c] for c in "flr"] if oriented else self.order
+            return next((a for a in order if a in options), options[0])
         return options[int(self.rng.integers(len(options)))]
+
+    def _softmax(self, q: dict[str, float]) -> str:
+        names = sorted(q)
+        values = np.array([q[a] for a in names])
+        top = values.max()
+        values = np.where(values >= top - Q_TIE, top, values)
+        weights = np.exp((values - top) / self.softmax_tau)
+        return names[int(self.rng.choice(len(names), p=weights / weights.sum()))]
 
 
 def response_time(
@@ -160,6 +206,11 @@ async def run_participant(
         time_origin = time.time() * 1000.0
         clock = 1000.0  # performance.now() of the simulated page
         done_q = set(state.get("questionnaires_done", []))
+        items = [i["name"] for i in state.get("protocol", {}).get("items", [])] or [
+            "anticipation",
+            "logic",
+            "surprise",
+        ]
         trials = state["trials"]
         block_errors: dict[int, list[int]] = {}
         block_color: dict[int, str] = {}
@@ -170,7 +221,7 @@ async def run_participant(
             for step, action in enumerate(trial["actions"]):
                 if step in answered:
                     continue
-                key = observer.predict(trial["layout"], trial["cells"][step])
+                key = observer.predict(trial, step)
                 rt = response_time(rng)
                 clock += delay
                 onset = clock
@@ -209,18 +260,18 @@ async def run_participant(
             if block >= 1 and last_of_block and block not in done_q:
                 errs = block_errors.get(block, [0])
                 ease = int(np.clip(round(7 - 12 * (sum(errs) / max(1, len(errs)))), 1, 7))
-                body = {
-                    "client_id": str(uuid.uuid4()),
-                    "block": block,
-                    "anticipation": ease,
-                    "logic": int(rng.integers(1, 8)),
-                    "surprise": int(np.clip(8 - ease, 1, 7)),
-                }
+                body = {"client_id": str(uuid.uuid4()), "block": block}
+                for item in items:  # the study's own items; the paper's three as before
+                    body[item] = {
+                        "anticipation": ease,
+                        "surprise": int(np.clip(8 - ease, 1, 7)),
+                    }.get(item, int(rng.integers(1, 8)))
                 _check(
                     await _request(client, "POST", "/api/questionnaire", json=body), "questionnaire"
                 )
         if not state.get("final_done"):
-            colors = [block_color[b] for b in sorted(block_color) if b >= 1]
+            # each robot once (a between-subject session shows one robot in every block)
+            colors = list(dict.fromkeys(block_color[b] for b in sorted(block_color) if b >= 1))
             by_ease = sorted(
                 colors,
                 key=lambda c: (
@@ -257,6 +308,7 @@ async def simulate(
     participants: int,
     *,
     observer: str = "model",
+    softmax_tau: float | None = None,
     seed: int = 0,
     concurrency: int | None = None,
     timeout_s: float = 600.0,
@@ -266,6 +318,7 @@ async def simulate(
     """Run `participants` simulated participants, at most `concurrency` at once, within timeout_s.
 
     A participant that fails is reported with its error; the others go on."""
+    Observer(observer, np.random.default_rng(0), softmax_tau=softmax_tau)  # bad options: raise now
     t0 = time.perf_counter()
     root = np.random.SeedSequence(seed)
     children = root.spawn(participants)
@@ -280,7 +333,7 @@ async def simulate(
                 return await run_participant(
                     base_url,
                     pid,
-                    Observer(observer, rng),
+                    Observer(observer, rng, softmax_tau=softmax_tau),
                     rng,
                     transport=transport_factory() if transport_factory else None,
                 )
@@ -308,15 +361,30 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--participants", type=int, required=True)
     ap.add_argument("--observer", choices=OBSERVERS, default="model")
+    ap.add_argument(
+        "--softmax-tau",
+        dest="softmax_tau",
+        type=float,
+        default=None,
+        help="model observer: predictions drawn from a softmax over the task's Q at this"
+        " temperature (default: uniform among mdp_s's argmax)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--concurrency", type=int, default=None)
     ap.add_argument("--timeout", type=float, default=600.0, help="overall time bound (s)")
     ap.add_argument("--prefix", default="sim", help="participant id prefix")
     args = ap.parse_args(argv)
+    if args.softmax_tau is not None and not (
+        math.isfinite(args.softmax_tau) and args.softmax_tau > 0
+    ):
+        ap.error(f"--softmax-tau must be a number > 0, got {args.softmax_tau}")
+    if args.softmax_tau is not None and args.observer != "model":
+        ap.error("--softmax-tau goes with --observer model")
     report = run(
         args.url,
         args.participants,
         observer=args.observer,
+        softmax_tau=args.softmax_tau,
         seed=args.seed,
         concurrency=args.concurrency,
         timeout_s=args.timeout,

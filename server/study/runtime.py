@@ -13,6 +13,7 @@ from types import MappingProxyType
 import numpy as np
 
 from server.study.config import ConfigError, LoadedConfig, StudyConfig
+from server.study.horizon import HorizonStats, horizon_stats
 from solver import (
     KIND_ACTIONS,
     Condition,
@@ -53,6 +54,9 @@ class StudyRuntime:
     arm_groups: tuple[int, ...] = ()  # the design group of each arm (policy_orders)
     # The keys a participant may send: the actions of the study's grid kind (read per prediction)
     action_names: frozenset[str] = frozenset(KIND_ACTIONS["maze"])
+    # Firefighter test trials last a fixed number of moves: the model's numbers over them
+    # (server/study/horizon.py), per (maze, key); empty for mazes and oriented grids.
+    horizons: Mapping[tuple[str, str], HorizonStats] = field(default_factory=dict)
 
     @property
     def design(self) -> str:
@@ -83,20 +87,38 @@ class StudyRuntime:
                 f"no precomputed solution for maze {maze!r}, policy {policy!r}"
             ) from None
 
+    def _horizons(self, maze: str, policy: str) -> list[HorizonStats] | None:
+        if not self.horizons:
+            return None
+        self._solutions(maze, policy)  # the same KeyError for an unknown pair
+        return [self.horizons[(maze, k)] for k in self.policy_keys(policy)]
+
     def model_err_p(self, maze: str, policy: str) -> float:
-        """Expected observer errors per trajectory; mdp_b = mean over the configured orderings."""
+        """Expected observer errors per trajectory; mdp_b = mean over the configured orderings.
+        Firefighter: over the trial's moves (horizon.py), not the solver's discounted err_p."""
+        horizons = self._horizons(maze, policy)
+        if horizons is not None:
+            return float(np.mean([h.err_p for h in horizons]))
         return float(np.mean([s.err_p for s in self._solutions(maze, policy)]))
 
     def model_steps(self, maze: str, policy: str) -> float:
-        """Expected steps (moves - 1, as the paper counts); mdp_b averaged over orderings."""
+        """Expected steps (moves - 1, as the paper counts); mdp_b averaged over orderings.
+        Firefighter: the trial's moves - 1."""
+        horizons = self._horizons(maze, policy)
+        if horizons is not None:
+            return float(horizons[0].moves - 1)
         return float(np.mean([s.steps for s in self._solutions(maze, policy)]))
 
     def model_cell_error(self, maze: str, policy: str) -> dict[str, float]:
-        """Per cell, the probability that the model observer mispredicts; mdp_b averaged."""
+        """Per state, the probability that the model observer mispredicts; mdp_b averaged."""
         return _mean_dicts([s.cell_error for s in self._solutions(maze, policy)])
 
     def model_visits(self, maze: str, policy: str) -> dict[str, float]:
-        """Per cell, expected visits from the start; mdp_b averaged over orderings."""
+        """Per state, expected visits from the start; mdp_b averaged over orderings.
+        Firefighter: the visits of the trial's moves (the solver's are discounted)."""
+        horizons = self._horizons(maze, policy)
+        if horizons is not None:
+            return _mean_dicts([h.visits for h in horizons])
         return _mean_dicts([s.visits for s in self._solutions(maze, policy)])
 
 
@@ -187,4 +209,15 @@ def build_runtime(
         condition_orders=MappingProxyType(dict(loaded.condition_orders)),
         arm_groups=tuple(a.group for a in study.arms),
         action_names=frozenset(KIND_ACTIONS[loaded.kind]),
+        horizons=MappingProxyType(_horizons(loaded, solutions)),
     )
+
+
+def _horizons(
+    loaded: LoadedConfig, solutions: Mapping[tuple[str, str], PolicySolution]
+) -> dict[tuple[str, str], HorizonStats]:
+    if loaded.kind != "firefighter":
+        return {}
+    moves = loaded.config.study.firefighter_moves
+    tests = set(loaded.config.study.test_mazes)
+    return {key: horizon_stats(sol, moves) for key, sol in solutions.items() if key[0] in tests}

@@ -2,7 +2,8 @@
 // - onset = the requestAnimationFrame timestamp of the frame whose callback made the change, so the
 //   change is painted in that frame;
 // - key time = the first keydown's event.timeStamp (same clock: performance.now() origin);
-// - event.repeat and non-arrow keys are ignored; arrow keydowns never scroll the page;
+// - event.repeat and keys outside the trial's map are ignored (ArrowDown for the oriented robot);
+//   arrow keydowns never scroll the page;
 // - a press before the onset (not awaiting, or event.timeStamp < onset) is an early press, not
 //   the prediction.
 
@@ -13,11 +14,25 @@ export const ARROW_KEYS = {
   ArrowRight: "right",
 };
 
-const SCROLL_KEYS = new Set([" ", "PageUp", "PageDown", "Home", "End"]);
+// The oriented robot (docs/api.md): three keys, sent as its action names. ArrowDown is no answer.
+export const ORIENTED_KEYS = {
+  ArrowUp: "forward",
+  ArrowLeft: "turn_left",
+  ArrowRight: "turn_right",
+};
+
+// The key map of a trial's grid kind (GET /api/session `kind`).
+export function keysFor(kind) {
+  return kind === "oriented" ? ORIENTED_KEYS : ARROW_KEYS;
+}
+
+const SCROLL_KEYS = new Set([" ", "PageUp", "PageDown", "Home", "End", ...Object.keys(ARROW_KEYS)]);
 
 export class Responder {
   // onResponse({key, onset_ts, key_ts, rt_ms, early_presses}); onEarly({key, key_ts}).
-  constructor({ target = window, onResponse, onEarly = () => {} }) {
+  // keys: event.key -> the answer it stands for (ARROW_KEYS, or ORIENTED_KEYS).
+  constructor({ target = window, onResponse, onEarly = () => {}, keys = ARROW_KEYS }) {
+    this.keys = keys;
     this.target = target;
     this.onResponse = onResponse;
     this.onEarly = onEarly;
@@ -68,7 +83,7 @@ export class Responder {
   }
 
   handleKeydown(event) {
-    const key = ARROW_KEYS[event.key];
+    const key = this.keys[event.key];
     if (!key) {
       // Not a response, but the maze must not scroll away under the participant's eyes either.
       if (SCROLL_KEYS.has(event.key)) event.preventDefault();

@@ -229,7 +229,9 @@ async function runFlow(state) {
       });
       outbox.enqueue("/api/questionnaire", { client_id: newClientId(), block: step.block, ...answers });
     } else if (step.kind === "final") {
-      const answers = await finalScreen(app, { genders: protocol.genders ?? [], colors: flow.colors });
+      // Each robot once: a between-subject session shows the same robot in every block.
+      const robots = [...new Set(flow.colors)];
+      const answers = await finalScreen(app, { genders: protocol.genders ?? [], colors: robots });
       outbox.enqueue("/api/final", { client_id: newClientId(), ...answers });
     }
   }

@@ -8,7 +8,18 @@ const CELL_CLASS = {
   "~": "cell-slippery",
   G: "cell-goal",
   S: "cell-start",
+  F: "cell-fire",
+  W: "cell-water",
 };
+
+// A state key is "C3" (maze), "C3:full" / "C3:empty" (firefighter tank) or "C3:N" (oriented
+// heading, N E S W): docs/api.md. Returns what the robot shows beside its cell.
+export function robotState(kind, stateKey) {
+  const suffix = typeof stateKey === "string" && stateKey.includes(":") ? stateKey.split(":")[1] : null;
+  if (kind === "firefighter") return { tank: suffix === "full" ? "full" : "empty" };
+  if (kind === "oriented") return { heading: ["N", "E", "S", "W"].includes(suffix) ? suffix : "N" };
+  return {};
+}
 
 // Paper cell names: column letters from the left (A, B, … AA), row number from the BOTTOM, 0-based
 // (solver/grid.py). "C1" is column 2, one row above the bottom row.
@@ -42,7 +53,7 @@ export function element(tag, { className, text, testid, attrs } = {}, children =
 }
 
 // Builds the maze of one trial inside root; returns the handle the task uses to change it.
-export function drawMaze(root, { layout, robotColor, phase, block, maze, mazePosition }) {
+export function drawMaze(root, { layout, robotColor, phase, block, maze, mazePosition, kind = "maze" }) {
   clear(root);
   const height = layout.length;
   const width = Math.max(...layout.map((row) => row.length));
@@ -51,6 +62,7 @@ export function drawMaze(root, { layout, robotColor, phase, block, maze, mazePos
   grid.dataset.block = String(block);
   grid.dataset.maze = maze;
   grid.dataset.mazePosition = String(mazePosition);
+  grid.dataset.kind = kind;
   grid.setAttribute("role", "img");
   grid.setAttribute("aria-label", `maze ${maze}`);
   // CSSOM custom properties, not a style attribute: allowed under a strict CSP.
@@ -71,18 +83,31 @@ export function drawMaze(root, { layout, robotColor, phase, block, maze, mazePos
     }
   });
   const robot = element("div", { className: "robot", testid: "robot", attrs: { "aria-hidden": "true" } });
+  // The oriented robot points where it faces; the firefighter robot carries a drop when full.
+  if (kind === "oriented") robot.appendChild(element("span", { className: "robot-heading" }));
+  if (kind === "firefighter") robot.appendChild(element("span", { className: "robot-tank" }));
   root.appendChild(grid);
-  root.appendChild(mazeCaption(layout));
+  root.appendChild(mazeCaption(layout, kind));
 
   return {
     element: grid,
-    // Moves the robot and updates the test hooks of docs/api.md / issue 2.
-    showRobot(cell, step) {
+    // Moves the robot (and turns it, fills or empties its tank: state is the trial's state key)
+    // and updates the test hooks of docs/api.md / issue 2.
+    showRobot(cell, step, state = null) {
       const target = cells.get(cell);
       if (!target) throw new Error(`render: cell ${cell} is not in maze ${maze}`);
       target.appendChild(robot);
       grid.dataset.robotCell = cell;
       grid.dataset.step = String(step);
+      const shown = robotState(kind, state);
+      if (shown.heading) {
+        robot.dataset.heading = shown.heading;
+        grid.dataset.robotHeading = shown.heading;
+      }
+      if (shown.tank) {
+        robot.dataset.tank = shown.tank;
+        grid.dataset.robotTank = shown.tank;
+      }
     },
     setAwaiting(awaiting) {
       if (awaiting) grid.dataset.awaiting = "true";
@@ -99,14 +124,26 @@ export function drawMaze(root, { layout, robotColor, phase, block, maze, mazePos
   };
 }
 
-// The reminder under every maze: what to do, and what the colored cells mean.
-function mazeCaption(layout) {
-  const items = [element("span", { text: "Where will the robot move next? Press an arrow key." })];
-  items.push(element("span", { className: "legend legend-goal", text: "goal" }));
-  if (layout.some((row) => row.includes("~"))) {
+// The reminder under every maze: what to do, and what the colored cells and the robot's marks mean.
+function mazeCaption(layout, kind) {
+  const ask = kind === "oriented"
+    ? "What will the robot do next? \u2191 forward, \u2190 turn left, \u2192 turn right."
+    : "Where will the robot move next? Press an arrow key.";
+  const items = [element("span", { text: ask })];
+  const has = (ch) => layout.some((row) => row.includes(ch));
+  if (has("G")) items.push(element("span", { className: "legend legend-goal", text: "goal" }));
+  if (has("F")) items.push(element("span", { className: "legend legend-fire", text: "fire" }));
+  if (has("W")) items.push(element("span", { className: "legend legend-water", text: "water source" }));
+  if (kind === "firefighter") {
+    items.push(element("span", { className: "legend legend-tank", text: "drop on the robot: its tank is full" }));
+  }
+  if (kind === "oriented") {
+    items.push(element("span", { className: "legend legend-heading", text: "the point shows where the robot faces" }));
+  }
+  if (has("~")) {
     items.push(element("span", { className: "legend legend-slippery", text: "slippery: the robot may slide two cells" }));
   }
-  return element("p", { className: "maze-caption" }, items);
+  return element("p", { className: "maze-caption", testid: "maze-caption" }, items);
 }
 
 export function setProgress(bar, fraction) {

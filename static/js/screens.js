@@ -177,8 +177,12 @@ export function finalScreen(root, { genders, colors }) {
   form.appendChild(element("p", {}, [element("label", { text: "Gender ", attrs: { for: "gender" } }), gender]));
   form.appendChild(selfRow);
 
-  form.appendChild(rankingSelects("anticipation", colors, "Rank the robots from easiest to most difficult to anticipate", "(easiest)", "(most difficult)"));
-  form.appendChild(rankingSelects("logic", colors, "Rank the robots from most logical to most unexpected", "(most logical)", "(most unexpected)"));
+  // With one robot there is nothing to rank: its one-item rankings are sent as they are.
+  const ranked = colors.length > 1;
+  if (ranked) {
+    form.appendChild(rankingSelects("anticipation", colors, "Rank the robots from easiest to most difficult to anticipate", "(easiest)", "(most difficult)"));
+    form.appendChild(rankingSelects("logic", colors, "Rank the robots from most logical to most unexpected", "(most logical)", "(most unexpected)"));
+  }
   const comments = element("textarea", { attrs: { name: "comments", id: "comments", maxlength: "2000", rows: "3" } });
   form.appendChild(element("p", {}, [element("label", { text: "Comments (optional) ", attrs: { for: "comments" } }), comments]));
   const error = element("p", { className: "error", testid: "form-error", attrs: { role: "alert" } });
@@ -199,7 +203,7 @@ export function finalScreen(root, { genders, colors }) {
         }
       }
       if (!gender.value) problems.push("a gender option");
-      const rank = (kind) => colors.map((_, i) => form.querySelector(`select[name="rank_${kind}_${i + 1}"]`).value);
+      const rank = (kind) => (ranked ? colors.map((_, i) => form.querySelector(`select[name="rank_${kind}_${i + 1}"]`).value) : [...colors]);
       const rankAnticipation = rank("anticipation");
       const rankLogic = rank("logic");
       if (!isPermutation(rankAnticipation, colors)) problems.push("each robot exactly once in the first ranking");

@@ -2,7 +2,7 @@
 // data fields it produces, ends exactly once, and clears every timer and listener it set.
 
 import { drawMaze } from "./render.js";
-import { Responder } from "./input.js";
+import { Responder, keysFor } from "./input.js";
 
 export const mazeTrial = {
   name: "maze-prediction",
@@ -22,7 +22,7 @@ export const mazeTrial = {
     block: "int, 0 = practice",
     maze_position: "int, 0-based position in the block",
     step: "int, 0-based",
-    key: "up | down | left | right",
+    key: "up | down | left | right; oriented robot: forward | turn_left | turn_right",
     rt_ms: "float ms = key_ts - onset_ts",
     onset_ts: "float ms, rAF timestamp of the frame that painted the robot at cells[step]",
     key_ts: "float ms, keydown event.timeStamp",
@@ -43,7 +43,9 @@ export const mazeTrial = {
       block: trial.block,
       maze: trial.maze,
       mazePosition: trial.maze_position,
+      kind: trial.kind ?? "maze",
     });
+    const stateAt = (atStep) => (trial.states ? trial.states[atStep] : null);
     const timers = new Set();
     const responses = [];
     let ended = false;
@@ -73,12 +75,13 @@ export const mazeTrial = {
 
     const present = (atStep) => {
       responder.presentNextFrame(
-        () => view.showRobot(trial.cells[atStep], atStep),
+        () => view.showRobot(trial.cells[atStep], atStep, stateAt(atStep)),
         () => view.setAwaiting(true),
       );
     };
 
     const responder = new Responder({
+      keys: keysFor(trial.kind),
       onResponse(response) {
         view.setAwaiting(false);
         const record = {
@@ -105,7 +108,7 @@ export const mazeTrial = {
           // The robot reaches its last cell (the goal); nothing is asked there.
           later(() => {
             responder.drawNextFrame(() => {
-              view.showRobot(trial.cells[steps], steps);
+              view.showRobot(trial.cells[steps], steps, stateAt(steps));
               view.markDone();
             });
             later(() => end({ completed: true }), p.end_delay_ms);
@@ -124,7 +127,7 @@ export const mazeTrial = {
     });
 
     // First position: drawn at once (not timed), then the onset frame for start_step.
-    view.showRobot(trial.cells[step], step);
+    view.showRobot(trial.cells[step], step, stateAt(step));
     responder.attach();
     if (step >= steps) {
       later(() => end({ completed: true }), 0);
