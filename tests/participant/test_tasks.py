@@ -1,0 +1,148 @@
+"""The firefighter and oriented tasks through the participant API: the trial's kind and states,
+the keys each task takes, the state stored with each prediction; a study's own questionnaire
+items; a whole simulated study of each task."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import httpx
+from sqlalchemy import select
+
+from server import simulate
+from server.db.models import Prediction, QuestionnaireResponse, Trial
+from solver import ORIENTED_ACTIONS
+from tests.participant.conftest import Harness, new_id, prediction, run_whole_study
+from tests.study.texts import FIREFIGHTER, ORIENTED, example, short
+
+CUSTOM_ITEMS = """items = [
+  { name = "predictable", text = "I could tell what it would do." },
+  { name = "smooth", text = "It moved smoothly." },
+]"""
+
+
+def _with_items(text: str) -> str:
+    head, _, rest = text.partition("items = [")
+    _, _, tail = rest.partition("]\n")
+    return head + CUSTOM_ITEMS + "\n" + tail
+
+
+def _first_test_trial(state: dict[str, Any]) -> dict[str, Any]:
+    return next(t for t in state["trials"] if t["phase"] == "test")
+
+
+def test_oriented_trials_carry_headings_and_take_three_keys(
+    make_harness: Callable[..., Harness],
+) -> None:
+    harness = make_harness(example(ORIENTED, move_delay_ms="0"))
+    c = harness.participant("o-1")
+    assert c.post("/api/consent", json={}).status_code == 200
+    state = c.get("/api/session").json()
+    trial = _first_test_trial(state)
+    assert trial["kind"] == "oriented"
+    assert len(trial["states"]) == len(trial["cells"]) == len(trial["actions"]) + 1
+    assert trial["states"][0] == f"{trial['cells'][0]}:N"  # the robot starts facing North
+    assert set(trial["actions"]) <= set(ORIENTED_ACTIONS)
+    assert all(
+        s.split(":")[0] == cell for s, cell in zip(trial["states"], trial["cells"], strict=True)
+    )
+    # the maze's arrow names are not moves of this robot: 422 naming the key, nothing stored
+    r = c.post("/api/predictions", json=prediction(trial, 0, key="up"))
+    assert r.status_code == 422 and r.json()["message"].startswith("key:"), r.text
+    for step in range(len(trial["actions"])):
+        r = c.post("/api/predictions", json=prediction(trial, step, key="turn_right"))
+        assert r.status_code == 200, r.text
+    with harness.db() as db:
+        rows = db.scalars(
+            select(Prediction).join(Trial, Trial.id == Prediction.trajectory_id)
+            .where(Trial.block == trial["block"], Trial.maze_position == trial["maze_position"])
+            .order_by(Prediction.step)
+        ).all()  # fmt: skip
+        assert [r.state for r in rows] == trial["states"][:-1]
+        assert {r.predicted_action for r in rows} == {"turn_right"}
+        assert [r.robot_action for r in rows] == trial["actions"]
+        assert [r.correct for r in rows] == [a == "turn_right" for a in trial["actions"]]
+
+
+def test_firefighter_trials_carry_the_tank_and_last_the_configured_moves(
+    make_harness: Callable[..., Harness],
+) -> None:
+    harness = make_harness(example(FIREFIGHTER, firefighter_moves="12"))
+    c = harness.participant("f-1")
+    state = c.get("/api/session").json()
+    tests = [t for t in state["trials"] if t["phase"] == "test"]
+    assert {t["kind"] for t in tests} == {"firefighter"} and len(tests) == 9
+    assert all(len(t["actions"]) == 12 for t in tests)  # no goal: exactly firefighter_moves
+    practice = state["trials"][0]
+    assert practice["phase"] == "practice" and len(practice["actions"]) == 30
+    for t in tests:
+        assert t["states"][0].endswith(":empty")  # the tank starts empty
+        assert {s.split(":")[1] for s in t["states"]} <= {"empty", "full"}
+    r = c.post("/api/predictions", json=prediction(tests[0], 0, key="forward"))
+    assert r.status_code == 422, r.text  # an oriented key on a firefighter grid
+    done = run_whole_study(c)
+    assert done["progress"]["answered"] == done["progress"]["total"]
+    with harness.db() as db:
+        states = db.scalars(select(Prediction.state).where(Prediction.state.is_not(None))).all()
+        assert len(states) == done["progress"]["total"]
+        assert {s.split(":")[1] for s in states} == {"empty", "full"}
+
+
+def test_a_maze_prediction_has_no_state(harness: Harness) -> None:
+    c = harness.participant()
+    state = run_whole_study(c)
+    assert {t["kind"] for t in state["trials"]} == {"maze"}
+    assert all(t["states"] is None for t in state["trials"])
+    with harness.db() as db:
+        assert set(db.scalars(select(Prediction.state))) == {None}
+        rows = db.scalars(select(QuestionnaireResponse)).all()
+        assert {(r.anticipation, r.logic, r.surprise) for r in rows} == {(5, 6, 2)}
+        assert all(r.answers == {"anticipation": 5, "logic": 6, "surprise": 2} for r in rows)
+
+
+def test_the_studys_own_questionnaire_items(make_harness: Callable[..., Harness]) -> None:
+    harness = make_harness(_with_items(short(["mdp_s", "pred_action"])))
+    c = harness.participant("q-1")
+    assert c.post("/api/consent", json={}).status_code == 200
+    state = c.get("/api/session").json()
+    assert [i["name"] for i in state["protocol"]["items"]] == ["predictable", "smooth"]
+    body = {"client_id": new_id(), "block": 1, "predictable": 6, "smooth": 3}
+    # the paper's items are no fields of this study's questionnaire, and every item is needed
+    for wrong in (
+        {**body, "anticipation": 5},
+        {k: v for k, v in body.items() if k != "smooth"},
+        {**body, "smooth": 8},
+        {**body, "smooth": True},
+    ):
+        r = c.post("/api/questionnaire", json=wrong)
+        assert r.status_code == 422, (wrong, r.text)
+    first = c.post("/api/questionnaire", json=body)
+    assert first.status_code == 200, first.text
+    assert c.post("/api/questionnaire", json=body).json() == first.json()  # a retry: same ack
+    again = {**body, "client_id": new_id(), "smooth": 4}
+    assert c.post("/api/questionnaire", json=again).status_code == 409
+    with harness.db() as db:
+        rows = db.scalars(select(QuestionnaireResponse)).all()
+        assert len(rows) == 1
+        assert rows[0].answers == {"predictable": 6, "smooth": 3}
+        assert (rows[0].anticipation, rows[0].logic, rows[0].surprise) == (None, None, None)
+
+
+def test_simulated_participants_run_every_task(make_harness: Callable[..., Harness]) -> None:
+    """The simulator drives the firefighter and the oriented studies end to end, with the
+    paper's observer and with a softmax observer."""
+    for path, extra in ((FIREFIGHTER, {"firefighter_moves": "10"}), (ORIENTED, {})):
+        harness = make_harness(example(path, **extra))
+        for tau in (None, 0.05):
+            report = simulate.run(
+                "http://testserver",
+                3,
+                observer="model",
+                softmax_tau=tau,
+                seed=5,
+                id_prefix=f"sim-{tau}",
+                transport_factory=lambda h=harness: httpx.ASGITransport(app=h.app),
+            )
+            assert report.completed == 3, [p.error for p in report.participants][:3]
+            assert all(p.predictions > 0 for p in report.participants)
