@@ -36,7 +36,12 @@ CODEBOOK: dict[str, dict[str, tuple[str, str, str]]] = {
         "session_id": ("string", "", "public session id (uuid)"),
         "phase": ("string", "", "practice | test"),
         "block": ("integer", "", "0 = practice, then 1..n in presentation order"),
-        "policy": ("string", "", "robot policy of the block: mdp_s | mdp_b | pred_action | random"),
+        "policy": (
+            "string",
+            "",
+            "condition of the block ([study] conditions; the paper's: mdp_s | mdp_b |"
+            " pred_action; practice: random)",
+        ),
         "bias_order": (
             "string",
             "",
@@ -51,8 +56,18 @@ CODEBOOK: dict[str, dict[str, tuple[str, str, str]]] = {
             "",
             "robot's cell when the prediction was asked (paper name, row 0 at bottom)",
         ),
-        "robot_action": ("string", "", "the robot's next move: up | down | left | right"),
-        "predicted_action": ("string", "", "the participant's arrow key"),
+        "robot_action": (
+            "string",
+            "",
+            "the robot's next move: up | down | left | right; oriented robot: forward |"
+            " turn_left | turn_right",
+        ),
+        "predicted_action": (
+            "string",
+            "",
+            "the participant's arrow key, as the move it stands for (oriented robot: up ="
+            " forward, left = turn_left, right = turn_right)",
+        ),
         "correct": ("boolean", "", "predicted_action == robot_action"),
         "rt_ms": ("number", "ms", "response time: key_ts - onset_ts"),
         "onset_ts": (
@@ -70,6 +85,13 @@ CODEBOOK: dict[str, dict[str, tuple[str, str, str]]] = {
         "received_at": ("datetime", "UTC ISO 8601", "server receipt time"),
         "first_step": ("boolean", "", "step == 0 (excluded from the paper's analysis)"),
         "client_id": ("string", "", "client UUID of the response (idempotency key)"),
+        "state": (
+            "string",
+            "",
+            "the robot's state when asked, where the task has more than the cell: C3:full /"
+            " C3:empty (firefighter tank), C3:N / C3:E / C3:S / C3:W (oriented heading); empty"
+            " for mazes",
+        ),
     },
     "questionnaires": {
         "participant_id": ("string", "", "external participant id"),
@@ -81,6 +103,13 @@ CODEBOOK: dict[str, dict[str, tuple[str, str, str]]] = {
         "logic": ("integer", "Likert 1-7", "its decisions seemed generally logical"),
         "surprise": ("integer", "Likert 1-7", "some of its decisions surprised me"),
         "received_at": ("datetime", "UTC ISO 8601", "server receipt time"),
+        "answers": (
+            "json",
+            "Likert 1-7",
+            "every item of the study's questionnaire ([study.questionnaire] items), in the"
+            " config's order, as a JSON object; the paper's three items are also in their own"
+            " columns (empty where the study does not ask them)",
+        ),
     },
     "final": {
         "participant_id": ("string", "", "external participant id"),
@@ -126,6 +155,12 @@ CODEBOOK: dict[str, dict[str, tuple[str, str, str]]] = {
         "n_predictions": ("integer", "count", "stored predictions (practice included)"),
         "blur_count": ("integer", "count", "blur + visibility_hidden page events"),
         "user_agent": ("string", "", "browser user agent"),
+        "latin_row": (
+            "integer",
+            "",
+            'maze_order = "latin": the session\'s row of the balanced Latin square (block b uses'
+            " row + b - 1); empty otherwise",
+        ),
     },
 }
 
@@ -152,6 +187,8 @@ def csv_cell(value: Any) -> str | int | float:
         return iso(value)
     if isinstance(value, date):
         return value.isoformat()
+    if isinstance(value, dict | list):  # a JSON column (questionnaire answers)
+        return json.dumps(value, ensure_ascii=False)
     text = str(value)
     return "'" + text if text.startswith(FORMULA_PREFIXES) else text
 

@@ -264,6 +264,7 @@ def iter_predictions(db: Session) -> Iterator[dict[str, Any]]:
             "received_at": as_utc(p.received_at),
             "first_step": p.step == 0,
             "client_id": p.client_id,
+            "state": p.state,
         }
 
 
@@ -286,6 +287,10 @@ def iter_questionnaires(db: Session) -> Iterator[dict[str, Any]]:
             "logic": r.logic,
             "surprise": r.surprise,
             "received_at": as_utc(r.received_at),
+            # rows stored before items were the study's have only the paper's three
+            "answers": r.answers
+            if r.answers is not None
+            else {"anticipation": r.anticipation, "logic": r.logic, "surprise": r.surprise},
         }
 
 
@@ -363,6 +368,7 @@ def iter_sessions(db: Session) -> Iterator[dict[str, Any]]:
             "n_predictions": int(counts.get(s.id, 0)),
             "blur_count": int(blurs.get(s.id, 0)),
             "user_agent": s.user_agent,
+            "latin_row": a.latin_row if a else None,
         }
 
 
