@@ -17,6 +17,7 @@ from sqlalchemy import Engine
 from sqlalchemy.orm import Session
 from sqlalchemy.orm import sessionmaker as SessionMaker
 
+from server.admin.cache import AnalysisCache
 from server.admin.throttle import LoginThrottle
 from server.db.writer import Writer
 from server.participant.cache import HotPathCache
@@ -37,6 +38,7 @@ class Services:
     templates: Jinja2Templates
     asset_version: str
     login_throttle: LoginThrottle
+    analysis_cache: AnalysisCache = field(default_factory=AnalysisCache)
     _runtime: StudyRuntime | None = field(default=None, repr=False)
 
     @property

@@ -3,7 +3,7 @@ server module and never touches the database; it lives in server/ only so that
 `python -m server.simulate` runs wherever the server is installed.
 
     python -m server.simulate --url http://127.0.0.1:8000 --participants 20 [--observer model]
-                              [--softmax-tau T] [--seed 0] [--concurrency 10] [--timeout 600]
+                              [--tau 0.1] [--seed 0] [--concurrency 10] [--timeout 600]
 
 Each participant has its own cookie jar: GET /?participant=ID, consent, every step of every trial
 (client UUIDs, retried with the same UUID on transport errors and 5xx), the questionnaire after
@@ -12,11 +12,13 @@ each block, the final questionnaire, complete. Observers:
 - model:  the paper's observer model, uniformly among the argmax of mdp_s: the solver's
           observer_psi for the layout received from GET /api/session (parsed and solved here,
           as the trial's grid kind: maze, firefighter or oriented; keyed by the robot's state,
-          its tank or heading included). With --softmax-tau T: the Background's Boltzmann
-          observer instead, a prediction drawn from pi(a|s) ~ exp(Q(s, a) / T) over the task's Q
-          (T -> 0 is the uniform argmax again; a large T answers nearly at random).
+          its tank or heading included).
 - biased: the first observer_psi action in a fixed order (urdl; flr for the oriented robot).
 - random: any of the trial's keys (four arrows; forward, turn_left, turn_right when oriented).
+- softmax: the Background's Boltzmann observer, a key drawn with p(a) proportional to
+          exp(Q(s, a) / tau), Q the task MDP's (the solver's task_q for the trial's grid, at the
+          robot's state); --tau in Q units (a move costs 0.04): tau -> 0 is the uniform argmax
+          of `model`, a large tau answers nearly at random.
 
 Response times are human-like: lognormal around 450 ms, with ~5 % "reflex" answers < 150 ms.
 Timestamps follow a simulated performance clock; nothing sleeps, so a run is bounded by the
@@ -44,10 +46,8 @@ ACTION_KEYS = ("up", "right", "down", "left")
 ORIENTED_KEYS = ("forward", "turn_left", "turn_right")
 ORDER_NAMES = {"u": "up", "r": "right", "d": "down", "l": "left"}
 ORIENTED_ORDER_NAMES = {"f": "forward", "l": "turn_left", "r": "turn_right"}
-OBSERVERS = ("model", "biased", "random")
+OBSERVERS = ("model", "biased", "random", "softmax")
 RETRIES = 8
-# Q values this close to their row's maximum are ties (the solver's VI accuracy; docs/solver.md).
-Q_TIE = 1e-6
 
 
 @dataclass
@@ -90,20 +90,16 @@ class Observer:
     """Predicts the robot's next move from the trial (layout, kind) and the robot's state."""
 
     def __init__(
-        self,
-        kind: str,
-        rng: np.random.Generator,
-        order: str = "urdl",
-        softmax_tau: float | None = None,
+        self, kind: str, rng: np.random.Generator, order: str = "urdl", tau: float = 0.1
     ) -> None:
         if kind not in OBSERVERS:
             raise ValueError(f"observer must be one of {', '.join(OBSERVERS)}")
-        if softmax_tau is not None and not (math.isfinite(softmax_tau) and softmax_tau > 0):
-            raise ValueError(f"softmax_tau must be a number > 0, got {softmax_tau!r}")
+        if not (tau > 0 and math.isfinite(tau)):
+            raise ValueError(f"tau must be a positive number, got {tau}")
         self.kind = kind
         self.rng = rng
         self.order = [ORDER_NAMES[c] for c in order]
-        self.softmax_tau = softmax_tau
+        self.tau = tau
         self._models: dict[tuple[str, ...], _Model | None] = {}
 
     def model(self, trial: dict[str, Any]) -> _Model | None:
@@ -132,10 +128,9 @@ class Observer:
             return keys[int(self.rng.integers(len(keys)))]
         model = self.model(trial)
         state = trial["states"][step] if trial.get("states") else trial["cells"][step]
-        if self.kind == "model" and self.softmax_tau is not None and model is not None:
-            q = model.q.get(state)
-            if q:
-                return self._softmax(q)
+        if self.kind == "softmax":
+            q = model.q.get(state) if model else None
+            return self._softmax(q) if q else keys[int(self.rng.integers(len(keys)))]
         options = ((model.psi if model else {}).get(state)) or list(keys)
         if self.kind == "biased":
             order = [ORIENTED_ORDER_NAMES[c] for c in "flr"] if oriented else self.order
@@ -143,12 +138,11 @@ class Observer:
         return options[int(self.rng.integers(len(options)))]
 
     def _softmax(self, q: dict[str, float]) -> str:
-        names = sorted(q)
-        values = np.array([q[a] for a in names])
-        top = values.max()
-        values = np.where(values >= top - Q_TIE, top, values)
-        weights = np.exp((values - top) / self.softmax_tau)
-        return names[int(self.rng.choice(len(names), p=weights / weights.sum()))]
+        """A key drawn from the softmax of the task MDP's Q at the robot's state."""
+        names = [a for a in (*ACTION_KEYS, *ORIENTED_KEYS) if a in q]  # the model's order
+        values = np.array([q[a] for a in names]) / self.tau
+        p = np.exp(values - values.max())
+        return names[int(self.rng.choice(len(p), p=p / p.sum()))]
 
 
 def response_time(
@@ -308,7 +302,7 @@ async def simulate(
     participants: int,
     *,
     observer: str = "model",
-    softmax_tau: float | None = None,
+    tau: float = 0.1,
     seed: int = 0,
     concurrency: int | None = None,
     timeout_s: float = 600.0,
@@ -318,7 +312,7 @@ async def simulate(
     """Run `participants` simulated participants, at most `concurrency` at once, within timeout_s.
 
     A participant that fails is reported with its error; the others go on."""
-    Observer(observer, np.random.default_rng(0), softmax_tau=softmax_tau)  # bad options: raise now
+    Observer(observer, np.random.default_rng(0), tau=tau)  # a bad observer or tau fails here, once
     t0 = time.perf_counter()
     root = np.random.SeedSequence(seed)
     children = root.spawn(participants)
@@ -333,7 +327,7 @@ async def simulate(
                 return await run_participant(
                     base_url,
                     pid,
-                    Observer(observer, rng, softmax_tau=softmax_tau),
+                    Observer(observer, rng, tau=tau),
                     rng,
                     transport=transport_factory() if transport_factory else None,
                 )
@@ -362,29 +356,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--participants", type=int, required=True)
     ap.add_argument("--observer", choices=OBSERVERS, default="model")
     ap.add_argument(
-        "--softmax-tau",
-        dest="softmax_tau",
-        type=float,
-        default=None,
-        help="model observer: predictions drawn from a softmax over the task's Q at this"
-        " temperature (default: uniform among mdp_s's argmax)",
+        "--tau", type=float, default=0.1, help="softmax observer's temperature (Q units)"
     )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--concurrency", type=int, default=None)
     ap.add_argument("--timeout", type=float, default=600.0, help="overall time bound (s)")
     ap.add_argument("--prefix", default="sim", help="participant id prefix")
     args = ap.parse_args(argv)
-    if args.softmax_tau is not None and not (
-        math.isfinite(args.softmax_tau) and args.softmax_tau > 0
-    ):
-        ap.error(f"--softmax-tau must be a number > 0, got {args.softmax_tau}")
-    if args.softmax_tau is not None and args.observer != "model":
-        ap.error("--softmax-tau goes with --observer model")
+    if not (args.tau > 0 and math.isfinite(args.tau)):
+        ap.error(f"--tau must be a positive number, got {args.tau}")
     report = run(
         args.url,
         args.participants,
         observer=args.observer,
-        softmax_tau=args.softmax_tau,
+        tau=args.tau,
         seed=args.seed,
         concurrency=args.concurrency,
         timeout_s=args.timeout,

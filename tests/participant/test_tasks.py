@@ -8,11 +8,13 @@ from collections.abc import Callable
 from typing import Any
 
 import httpx
+import numpy as np
 from sqlalchemy import select
 
 from server import simulate
 from server.db.models import Prediction, QuestionnaireResponse, Trial
-from solver import ORIENTED_ACTIONS
+from server.study.config import load_config
+from solver import ORIENTED_ACTIONS, solve_policy
 from tests.participant.conftest import Harness, new_id, prediction, run_whole_study
 from tests.study.texts import FIREFIGHTER, ORIENTED, example, short
 
@@ -134,15 +136,41 @@ def test_simulated_participants_run_every_task(make_harness: Callable[..., Harne
     paper's observer and with a softmax observer."""
     for path, extra in ((FIREFIGHTER, {"firefighter_moves": "10"}), (ORIENTED, {})):
         harness = make_harness(example(path, **extra))
-        for tau in (None, 0.05):
+        for observer, tau in (("model", 0.1), ("softmax", 0.05)):
             report = simulate.run(
                 "http://testserver",
                 3,
-                observer="model",
-                softmax_tau=tau,
+                observer=observer,
+                tau=tau,
                 seed=5,
-                id_prefix=f"sim-{tau}",
+                id_prefix=f"sim-{observer}",
                 transport_factory=lambda h=harness: httpx.ASGITransport(app=h.app),
             )
             assert report.completed == 3, [p.error for p in report.participants][:3]
             assert all(p.predictions > 0 for p in report.participants)
+
+
+def test_observers_read_the_robots_state() -> None:
+    """Each observer predicts from the robot's state (tank, heading), not its cell only: a cold
+    softmax observer picks among mdp_s's argmax at the state, as the model observer does, and
+    the oriented robot gets the oriented keys."""
+    for path in (FIREFIGHTER, ORIENTED):
+        loaded = load_config(path)
+        grid = loaded.grids[loaded.config.study.test_mazes[0]]
+        sol = solve_policy(grid, "mdp_s", **loaded.solve_options)
+        traj = sol.sample(np.random.default_rng(2), max_moves=40)
+        trial = {
+            "kind": grid.kind,
+            "layout": list(grid.rows),
+            "cells": traj.cells,
+            "states": traj.states,
+            "actions": traj.actions,
+        }
+        rng = np.random.default_rng(3)
+        cold = simulate.Observer("softmax", rng, tau=1e-4)
+        model = simulate.Observer("model", rng)
+        random_keys = simulate.Observer("random", rng)
+        for step, state in enumerate(traj.states[:-1]):
+            assert cold.predict(trial, step) in sol.observer_psi[state], (path.name, state)
+            assert model.predict(trial, step) in sol.observer_psi[state]
+            assert random_keys.predict(trial, step) in sol.actions
