@@ -255,11 +255,13 @@ async def run_participant(
                 errs = block_errors.get(block, [0])
                 ease = int(np.clip(round(7 - 12 * (sum(errs) / max(1, len(errs)))), 1, 7))
                 body = {"client_id": str(uuid.uuid4()), "block": block}
-                for item in items:  # the study's own items; the paper's three as before
-                    body[item] = {
-                        "anticipation": ease,
-                        "surprise": int(np.clip(8 - ease, 1, 7)),
-                    }.get(item, int(rng.integers(1, 8)))
+                for item in items:  # the study's own items; the paper's three as always
+                    if item == "anticipation":
+                        body[item] = ease
+                    elif item == "surprise":
+                        body[item] = int(np.clip(8 - ease, 1, 7))
+                    else:
+                        body[item] = int(rng.integers(1, 8))
                 _check(
                     await _request(client, "POST", "/api/questionnaire", json=body), "questionnaire"
                 )

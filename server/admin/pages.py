@@ -22,8 +22,6 @@ router = APIRouter(prefix="/admin", tags=["admin pages"], include_in_schema=Fals
 # Routes that anonymous visitors must reach; the protection test exempts exactly these.
 PUBLIC_ROUTES = frozenset({("GET", "/admin/login"), ("POST", "/admin/login")})
 
-POLICY_LABELS = {"mdp_s": "π1 MDP-s (A)", "mdp_b": "π2 MDP-b (B)", "pred_action": "π3 pOAMDP (C)"}
-
 
 @router.get("/login", response_class=HTMLResponse)
 def login_page(request: Request, services: ServicesDep, error: str | None = None) -> Response:
@@ -175,16 +173,24 @@ def analysis_page(
     options = service.analysis_options(runtime, query)
     result = service.run_analysis(db, runtime, options, services.analysis_cache)
     layouts = result["layouts"]
+    # The study's conditions with their labels and the rankings' letters (MDP-s (A), ...).
+    letters = result["rankings"]["anticipation"].get("letters", {})
+    labels = {
+        c["name"]: f"{c['label']} ({letters[c['name']]})" if c["name"] in letters else c["label"]
+        for c in result["design"]["conditions"]
+    }
     heatmaps = []
     for hm in result["heatmaps"]:
         rows = layouts.get(hm["maze"], [])
+        tank = f", tank {hm['tank']}" if hm.get("tank") else ""
+        what = f"{hm['maze']} {hm.get('label', hm['policy'])}{tank}"
         svgs = [
-            render_heatmap(rows, hm, kind, title=f"{hm['maze']} {hm['policy']}: {KINDS[kind][1]}")
+            render_heatmap(rows, hm, kind, title=f"{what}: {KINDS[kind][1]}")
             for kind in ("error", "model", "rt", "reflex")
         ]
         heatmaps.append(
             {
-                "maze": hm["maze"],
+                "maze": hm["maze"] + (f" (tank {hm['tank']})" if hm.get("tank") else ""),
                 "policy": hm["policy"],
                 "participants": hm["participants"],
                 "svgs": svgs,
@@ -196,9 +202,15 @@ def analysis_page(
         {
             "result": result,
             "options": options,
-            "labels": POLICY_LABELS,
+            "labels": labels,
             "heatmaps": heatmaps,
-            "chart": questionnaire_chart(result["questionnaire"]),
+            "chart": questionnaire_chart(
+                result["questionnaire"],
+                items=result["design"]["items"]
+                or list(dict.fromkeys(q["item"] for q in result["questionnaire"])),
+                policies=[c["name"] for c in result["design"]["conditions"]],
+                labels={c["name"]: c["label"] for c in result["design"]["conditions"]},
+            ),
             "query_string": urlencode(
                 {
                     k: str(v).lower() if isinstance(v, bool) else v

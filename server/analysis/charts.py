@@ -8,15 +8,24 @@ from typing import Any
 
 from markupsafe import Markup
 
-POLICY_COLORS = {"mdp_s": "#1f77b4", "mdp_b": "#ff7f0e", "pred_action": "#2ca02c"}
+# One color per condition, in the config's order (matplotlib's tab10, the paper's first three).
+PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f")
 
 
 def questionnaire_chart(
     summary: Sequence[Mapping[str, Any]],
-    items: Sequence[str] = ("anticipation", "logic", "surprise"),
-    policies: Sequence[str] = ("mdp_s", "mdp_b", "pred_action"),
+    items: Sequence[str] | None = None,
+    policies: Sequence[str] | None = None,
+    labels: Mapping[str, str] | None = None,
 ) -> Markup:
-    """Grouped bars: one group per item, one bar per policy, error bars of +- 1 SE."""
+    """Grouped bars: one group per item, one bar per condition (colors in the conditions'
+    order), error bars of +- 1 SE. Items and conditions default to the summary's, in order."""
+    items = list(items) if items else list(dict.fromkeys(r["item"] for r in summary))
+    policies = list(policies) if policies else list(dict.fromkeys(r["policy"] for r in summary))
+    labels = labels or {}
+    colors = {p: PALETTE[i % len(PALETTE)] for i, p in enumerate(policies)}
+    if not items or not policies:
+        return Markup('<p class="empty">No questionnaire answers yet.</p>')
     w, h, left, bottom, top = 460, 260, 40, 40, 20
     plot_h = h - bottom - top
     group_w = (w - left - 10) / len(items)
@@ -48,12 +57,12 @@ def questionnaire_chart(
                 continue
             m = float(r["mean"])
             x = gx + bar_w / 2 + pi * bar_w
-            color = POLICY_COLORS.get(policy, "#888")
+            color = colors[policy]
             out.append(
                 f'<rect class="bar" data-item="{escape(item)}" data-policy="{escape(policy)}"'
                 f' data-mean="{m:.6g}" x="{x:.1f}" y="{y_of(m):.1f}" width="{bar_w * 0.9:.1f}"'
                 f' height="{y_of(1) - y_of(m):.1f}" fill="{color}">'
-                f"<title>{escape(policy)} {escape(item)}: {m:.2f}"
+                f"<title>{escape(labels.get(policy, policy))} {escape(item)}: {m:.2f}"
                 + (f" ± {float(r['se']):.2f}" if r.get("se") is not None else "")
                 + f" (n={int(r['n'])})</title></rect>"
             )
@@ -66,9 +75,9 @@ def questionnaire_chart(
                 )
     for pi, policy in enumerate(policies):
         out.append(
-            f'<rect x="{left + pi * 120}" y="4" width="10" height="10"'
-            f' fill="{POLICY_COLORS.get(policy, "#888")}"/>'
-            f'<text x="{left + pi * 120 + 14}" y="13" font-size="11">{escape(policy)}</text>'
+            f'<rect x="{left + pi * 120}" y="4" width="10" height="10" fill="{colors[policy]}"/>'
+            f'<text x="{left + pi * 120 + 14}" y="13" font-size="11">'
+            f"{escape(labels.get(policy, policy))}</text>"
         )
     out.append("</svg>")
     return Markup("".join(out))

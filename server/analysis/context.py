@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from server.analysis.paper import AnalysisOptions, ModelProvider
@@ -19,3 +19,6 @@ class ExtrasContext:
     policies: tuple[str, ...]
     result: Mapping[str, Any]  # the paper's part of the analysis, already computed
     starts: Mapping[str, str]  # each maze's start cell (the first, uncounted, response)
+    labels: Mapping[str, str] = field(default_factory=dict)  # condition -> label shown
+    design: str = "within"  # within | between | mixed (the study config's [study] design)
+    groups: tuple[tuple[str, ...], ...] = ()  # mixed: the groups of conditions

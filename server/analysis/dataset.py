@@ -8,6 +8,7 @@ command from an export bundle (server/analysis/bundle.py); both hand it to the s
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -15,6 +16,7 @@ from typing import Any
 
 from server.analysis.exclusions import EventRow, ManualState
 from server.analysis.paper import (
+    LEGACY_ITEMS,
     AnalysisOptions,
     QuestionnaireRow,
     RankingRow,
@@ -148,6 +150,7 @@ def analysis_rows(
                 received_at=timestamp(p.get("received_at")),
                 predicted_action=str(p.get("predicted_action") or ""),
                 robot_action=str(p.get("robot_action") or ""),
+                state=str(p["state"]) if p.get("state") not in (None, "") else None,
             )
         )
     for traj in trajs.values():
@@ -156,9 +159,10 @@ def analysis_rows(
         QuestionnaireRow(
             session_id=str(q["session_id"]),
             policy=str(q["policy"]),
-            anticipation=int(q["anticipation"]),
-            logic=int(q["logic"]),
-            surprise=int(q["surprise"]),
+            anticipation=_likert(q.get("anticipation")),
+            logic=_likert(q.get("logic")),
+            surprise=_likert(q.get("surprise")),
+            answers=_answers(q),
         )
         for q in sorted(dataset.questionnaires, key=lambda q: (str(q["session_id"]), q["block"]))
         if str(q["session_id"]) in sessions
@@ -199,6 +203,21 @@ def analysis_rows(
     return rows, events
 
 
+def _likert(value: Any) -> int | None:
+    return None if value is None or value == "" else int(value)
+
+
+def _answers(q: Row) -> dict[str, int | None]:
+    """A questionnaire row's items: its `answers` (the export's JSON text; a dict from the
+    database), else the paper's three columns (rows from before items were the study's)."""
+    raw = q.get("answers")
+    if isinstance(raw, str) and raw:
+        raw = json.loads(raw)
+    if isinstance(raw, dict) and raw:
+        return {str(k): _likert(v) for k, v in raw.items()}
+    return {k: _likert(q.get(k)) for k in LEGACY_ITEMS if k in q}
+
+
 def _ranking(value: Any) -> list[str]:
     """A ranking as exported: policies best first, '>'-separated."""
     if not value:
@@ -228,6 +247,7 @@ def included_rows(trajectories: list[TrajectoryRow], included: set[str]) -> list
                     "maze_position": t.maze_position,
                     "step": s.step,
                     "cell": s.cell,
+                    "state": s.state or s.cell,
                     "robot_action": s.robot_action,
                     "previous_robot_action": previous,
                     "predicted_action": s.predicted_action,

@@ -110,7 +110,10 @@ def prediction_frame(predictions: pd.DataFrame | Iterable[Mapping[str, Any]]) ->
         raise ValueError(f"rt_ms: not a finite number: {df['rt_ms'][~np.isfinite(rt)].iloc[0]!r}")
     out["rt_ms"] = rt.astype(float)
     out["correct"] = _as_bool(df["correct"])
-    out["state"] = df["state"].astype(str) if "state" in df.columns else out["cell"]
+    out["state"] = out["cell"]
+    if "state" in df.columns:  # the export's state is empty for mazes: the cell is the state
+        given = df["state"].notna() & (df["state"].astype(str) != "")
+        out.loc[given, "state"] = df.loc[given, "state"].astype(str)
     return out.reset_index(drop=True)
 
 

@@ -34,7 +34,13 @@ def tables(result: Mapping[str, Any]) -> dict[str, Rows]:
         ],
         "questionnaire": list(result["questionnaire"]),
         "heatmap_cells": [
-            {"maze": hm["maze"], "policy": hm["policy"], "cell": name, **cell}
+            {
+                "maze": hm["maze"],
+                "policy": hm["policy"],
+                **({"tank": hm["tank"]} if hm.get("tank") else {}),  # firefighter grids only
+                "cell": name,
+                **cell,
+            }
             for hm in result["heatmaps"]
             for name, cell in hm["cells"].items()
         ],
@@ -54,11 +60,20 @@ def figures(result: Mapping[str, Any]) -> dict[str, str]:
     for hm in result["heatmaps"]:
         rows = layouts.get(hm["maze"], [])
         for kind, (_, label) in KINDS.items():
-            name = f"heatmap_{hm['maze']}_{hm['policy']}_{kind}"
-            out[name] = str(
-                render_heatmap(rows, hm, kind, title=f"{hm['maze']} {hm['policy']}: {label}")
-            )
-    out["questionnaire"] = str(questionnaire_chart(result["questionnaire"]))
+            tank = f"_{hm['tank']}" if hm.get("tank") else ""  # firefighter: one per tank state
+            name = f"heatmap_{hm['maze']}_{hm['policy']}{tank}_{kind}"
+            what = f"{hm['maze']} {hm.get('label', hm['policy'])}{tank.replace('_', ', tank ')}"
+            out[name] = str(render_heatmap(rows, hm, kind, title=f"{what}: {label}"))
+    design = result.get("design", {})
+    conditions = design.get("conditions") or []
+    out["questionnaire"] = str(
+        questionnaire_chart(
+            result["questionnaire"],
+            items=design.get("items"),
+            policies=[c["name"] for c in conditions] or None,
+            labels={c["name"]: c["label"] for c in conditions},
+        )
+    )
     return out
 
 

@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any, Protocol
 
-# The paper's labels in its ranking tables (tab|prefBis): A = pi_mdps, B = pi_mdpb, C = pi_pred.
-RANK_LABELS: dict[str, str] = {"mdp_s": "A", "mdp_b": "B", "pred_action": "C"}
-TABLE_POLICIES: tuple[str, ...] = ("mdp_s", "mdp_b", "pred_action")
-ITEMS: tuple[str, ...] = ("anticipation", "logic", "surprise")
+# The study's conditions, labels and questionnaire items come from its config (the runtime); the
+# questionnaire columns a stored row has besides `answers` (rows stored before items were the
+# study's own have only these):
+LEGACY_ITEMS: tuple[str, ...] = ("anticipation", "logic", "surprise")
 REFLEX_MS = 150.0  # "reflex" responses (paper: Heatmaps of Reflex Responses)
 RT_CAP_MS = 1000.0  # response-time heatmap cap; above it the cell is black
 REFLEX_CAP = 0.5  # reflex-rate heatmap cap (50 %)
@@ -68,6 +68,14 @@ class StepRow:
     hidden: bool = False  # answered while the page was hidden or blurred (exclusions.py)
     predicted_action: str = ""
     robot_action: str = ""
+    state: str | None = None  # "C3:full", "C3:N" where the task has more than the cell
+
+    @property
+    def tank(self) -> str | None:
+        """The firefighter robot's tank when asked ("full" / "empty"), else None."""
+        if self.state and self.state.endswith((":full", ":empty")):
+            return self.state.rsplit(":", 1)[1]
+        return None
 
 
 @dataclass
@@ -94,11 +102,20 @@ class TrajectoryRow:
 
 @dataclass
 class QuestionnaireRow:
+    """One block's questionnaire: `answers` holds every item of the study; the paper's three
+    columns are kept for rows that only have them (stored before items were configurable)."""
+
     session_id: str
     policy: str
-    anticipation: int | None  # None: the study does not ask this item
-    logic: int | None
-    surprise: int | None
+    anticipation: int | None = None  # None: the study does not ask this item
+    logic: int | None = None
+    surprise: int | None = None
+    answers: Mapping[str, int | None] = field(default_factory=dict)
+
+    def value(self, item: str) -> int | None:
+        if item in self.answers:
+            return self.answers[item]
+        return getattr(self, item) if item in LEGACY_ITEMS else None
 
 
 @dataclass
@@ -159,6 +176,12 @@ def model_steps(model: ModelProvider, maze: str, policy: str, goals: Sequence[st
     return sum(v for c, v in visits.items() if c not in goals) - 1.0
 
 
+def conditions_of(rows: Sequence[Any]) -> list[str]:
+    """The conditions (`policy`) of rows in order of first appearance: the default order when a
+    caller gives none (the pipeline always gives the config's)."""
+    return list(dict.fromkeys(str(r.policy) for r in rows))
+
+
 def table1(
     trajectories: Sequence[TrajectoryRow],
     model: ModelProvider | None,
@@ -166,22 +189,33 @@ def table1(
     goals: Mapping[str, Sequence[str]],
     starts: Mapping[str, str],
     options: AnalysisOptions,
-    policies: Sequence[str] = TABLE_POLICIES,
+    policies: Sequence[str] | None = None,
+    labels: Mapping[str, str] | None = None,
 ) -> list[dict[str, Any]]:
-    """Rows per policy x maze then the concatenated row (maze "⊕"), from included trajectories.
+    """Rows per condition x maze then the concatenated row (maze "⊕"), from included
+    trajectories; conditions in the given order (default: as they appear), each row with its
+    condition's `label` (default the name).
 
     err_h: errors per trajectory over counted steps, mean +- SD over participants.
     rt_ms: each trajectory's mean RT over counted steps, mean +- SD over participants.
+    A participant with several trajectories of one condition on one maze (a between-subject
+    design's repeated blocks) counts once, with the mean of them: n is always participants.
     err_p: the solver's -V(s0) (every step); err_p_counted subtracts the model's expected error at
-    the first step (the start cell) when the first response is excluded, so it compares with err_h.
+    the first step (the start state) when the first response is excluded, so it compares with
+    err_h.
     """
-    by_key: dict[tuple[str, str], list[TrajectoryRow]] = defaultdict(list)
+    by_key: dict[tuple[str, str], dict[str, list[TrajectoryRow]]] = defaultdict(
+        lambda: defaultdict(list)
+    )
     for t in trajectories:
-        by_key[(t.policy, t.maze)].append(t)
+        by_key[(t.policy, t.maze)][t.session_id].append(t)
     rows: list[dict[str, Any]] = []
-    for policy in policies:
+    names = list(policies) if policies is not None else conditions_of(trajectories)
+    for policy in names:
+        label = (labels or {}).get(policy, policy)
         concat_err: dict[str, float] = defaultdict(float)
         concat_rts: dict[str, list[float]] = defaultdict(list)
+        concat_steps: dict[str, float] = defaultdict(float)
         concat_mazes: dict[str, int] = defaultdict(int)
         sum_steps = sum_err_p = sum_err_p_counted = 0.0
         model_ok = model is not None
@@ -189,15 +223,20 @@ def table1(
             errs: list[float] = []
             rts: list[float] = []
             counted_steps: list[float] = []
-            for t in by_key.get((policy, maze), []):
-                counted = t.counted(options)
-                errs.append(float(sum(1 for s in counted if not s.correct)))
-                counted_steps.append(float(len(counted)))
-                if counted:
-                    rts.append(sum(s.rt_ms for s in counted) / len(counted))
-                concat_err[t.session_id] += errs[-1]
-                concat_rts[t.session_id].extend(s.rt_ms for s in counted)
-                concat_mazes[t.session_id] += 1
+            for sid, runs in by_key.get((policy, maze), {}).items():
+                counted = [t.counted(options) for t in runs]
+                err = mean([float(sum(1 for s in c if not s.correct)) for c in counted])
+                n_counted = mean([float(len(c)) for c in counted])
+                assert err is not None and n_counted is not None  # runs is never empty
+                errs.append(err)
+                counted_steps.append(n_counted)
+                per_run = [sum(s.rt_ms for s in c) / len(c) for c in counted if c]
+                if per_run:
+                    rts.append(sum(per_run) / len(per_run))
+                concat_err[sid] += err
+                concat_steps[sid] += n_counted
+                concat_rts[sid].extend(s.rt_ms for c in counted for s in c)
+                concat_mazes[sid] += 1
             steps = err_p = err_p_counted = None
             if model is not None:
                 try:
@@ -214,6 +253,7 @@ def table1(
             rows.append(
                 {
                     "policy": policy,
+                    "label": label,
                     "maze": maze,
                     "steps": steps,
                     "steps_observed": mean(counted_steps),
@@ -226,7 +266,7 @@ def table1(
                     "n": e["n"],
                 }
             )
-        # ⊕: only participants with an included trajectory on every maze of this policy.
+        # ⊕: only participants with an included trajectory on every maze of this condition.
         full = [sid for sid, n in concat_mazes.items() if n == len(mazes)]
         totals = [concat_err[sid] for sid in full]
         pooled = [rt for sid in full for rt in concat_rts[sid]]
@@ -234,9 +274,10 @@ def table1(
         rows.append(
             {
                 "policy": policy,
+                "label": label,
                 "maze": "⊕",
                 "steps": sum_steps if model_ok else None,
-                "steps_observed": mean([float(sum(1 for _ in concat_rts[s])) for s in full]),
+                "steps_observed": mean([concat_steps[s] for s in full]),
                 "err_p": sum_err_p if model_ok else None,
                 "err_p_counted": sum_err_p_counted if model_ok else None,
                 "err_h": mean(totals),
@@ -253,7 +294,7 @@ def table1(
 
 
 def heatmap_cells(
-    trajectories: Sequence[TrajectoryRow], options: AnalysisOptions
+    trajectories: Sequence[TrajectoryRow], options: AnalysisOptions, tank: str | None = None
 ) -> dict[str, Any]:
     """Per-cell values of one maze x policy over the given (included) trajectories.
 
@@ -262,6 +303,8 @@ def heatmap_cells(
     analysed); visits = the counted responses (first one excluded when the option says so);
     error_rate = #errors / visits; mean_rt_ms = total RT / visits; reflex_rate = #(RT < 150 ms) /
     visits (None where visits = 0). Caps are applied when drawing, never here.
+    tank ("full" / "empty"): only the responses given with the firefighter robot's tank so (one
+    heatmap per tank state); the oriented robot's headings share their cell's square.
     """
     participants = len({t.session_id for t in trajectories})
     acc: dict[str, dict[str, float]] = defaultdict(
@@ -269,6 +312,8 @@ def heatmap_cells(
     )
     for t in trajectories:
         for s in sorted(t.steps, key=lambda s: s.step):
+            if tank is not None and s.tank != tank:
+                continue
             c = acc[s.cell]
             c["visits_all"] += 1
             if options.exclude_first_step and s.step == 0:
@@ -296,41 +341,88 @@ def heatmap_cells(
 
 
 def questionnaire_summary(
-    rows: Sequence[QuestionnaireRow], policies: Sequence[str] = TABLE_POLICIES
+    rows: Sequence[QuestionnaireRow],
+    policies: Sequence[str] | None = None,
+    items: Sequence[str] | None = None,
+    labels: Mapping[str, str] | None = None,
 ) -> list[dict[str, Any]]:
-    """Mean +- SE per policy and item (SE = sample SD / sqrt(n))."""
+    """Mean +- SE per condition and item (SE = sample SD / sqrt(n)), conditions and items in the
+    given order (defaults: as they appear in the rows). A participant who rated one condition in
+    several blocks (between-subject blocks) counts once, with the mean of their ratings."""
+    names = list(policies) if policies is not None else conditions_of(rows)
+    if items is None:
+        items = list(dict.fromkeys(k for r in rows for k in (r.answers or LEGACY_ITEMS)))
     out = []
-    for policy in policies:
+    for policy in names:
         sel = [r for r in rows if r.policy == policy]
-        for item in ITEMS:
-            xs = [float(v) for r in sel if (v := getattr(r, item)) is not None]
+        for item in items:
+            by_session: dict[str, list[float]] = defaultdict(list)
+            for r in sel:
+                v = r.value(item)
+                if v is not None:
+                    by_session[r.session_id].append(float(v))
+            xs = [sum(v) / len(v) for _, v in sorted(by_session.items())]
             out.append(
-                {"policy": policy, "item": item, "mean": mean(xs), "se": se(xs), "n": len(xs)}
+                {
+                    "policy": policy,
+                    "label": (labels or {}).get(policy, policy),
+                    "item": item,
+                    "mean": mean(xs),
+                    "se": se(xs),
+                    "n": len(xs),
+                }
             )
     return out
 
 
-def ranking_tables(rows: Sequence[RankingRow], which: str) -> dict[str, Any]:
-    """Complete orderings with vote counts (most votes first) and the 1st/2nd/3rd score table."""
+def rank_letters(policies: Sequence[str]) -> dict[str, str]:
+    """The ranking tables' letters: A, B, C... in the config's condition order (the paper's
+    tab|prefBis: A = pi_mdps, B = pi_mdpb, C = pi_pred, its conditions' order)."""
+    return {p: _letter(i) for i, p in enumerate(policies)}
+
+
+def _letter(i: int) -> str:
+    return chr(ord("A") + i) if i < 26 else f"A{i}"
+
+
+def _ordinal(n: int) -> str:
+    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"
+
+
+def ranking_tables(
+    rows: Sequence[RankingRow], which: str, policies: Sequence[str] | None = None
+) -> dict[str, Any]:
+    """Complete orderings with vote counts (most votes first) and the score table (how often
+    each letter is ranked 1st, 2nd, ...); letters by rank_letters(policies) (default: the
+    conditions as they appear in the rankings)."""
+    names = (
+        list(policies)
+        if policies is not None
+        else list(dict.fromkeys(p for r in rows for p in getattr(r, which)))
+    )
+    letters = rank_letters(names)
+    positions = [_ordinal(i + 1) for i in range(max(len(names), 1))]
     orders: Counter[str] = Counter()
     scores: dict[str, dict[str, int]] = {
-        pos: {lab: 0 for lab in RANK_LABELS.values()} for pos in ("1st", "2nd", "3rd")
+        pos: {lab: 0 for lab in letters.values()} for pos in positions
     }
     for r in rows:
         ranking = getattr(r, which)
-        labels = [RANK_LABELS.get(p, "?") for p in ranking]
-        orders["".join(labels)] += 1
-        for pos, lab in zip(("1st", "2nd", "3rd"), labels, strict=False):
+        ranked = [letters.get(p, "?") for p in ranking]
+        orders["".join(ranked)] += 1
+        for pos, lab in zip(positions, ranked, strict=False):
             if lab in scores[pos]:
                 scores[pos][lab] += 1
     # Equal votes: the ordering whose first label is ranked first more often comes first, then
     # by name (the paper's Logic table lists CAB before BCA, both with 3 votes: C is first 11
     # times, B 7).
     ordered = sorted(
-        orders.items(), key=lambda kv: (-kv[1], -scores["1st"].get(kv[0][:1], 0), kv[0])
+        orders.items(), key=lambda kv: (-kv[1], -scores[positions[0]].get(kv[0][:1], 0), kv[0])
     )
     return {
         "orderings": [{"order": o, "votes": n} for o, n in ordered],
         "scores": scores,
+        "letters": letters,
         "n": len(rows),
     }

@@ -9,7 +9,9 @@ Everything from the Dataset on is pure: no database, no web, no clock but the ge
 
 from __future__ import annotations
 
+from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from server.analysis.context import ExtrasContext
@@ -22,12 +24,12 @@ from server.analysis.exclusions import (
     mark_hidden_steps,
 )
 from server.analysis.paper import (
-    TABLE_POLICIES,
     AnalysisOptions,
     ModelProvider,
     QuestionnaireRow,
     RankingRow,
     TrajectoryRow,
+    conditions_of,
     heatmap_cells,
     questionnaire_summary,
     ranking_tables,
@@ -64,6 +66,47 @@ def extras(
     return {name: fn(included, context) for name, fn in chosen}
 
 
+@dataclass(frozen=True)
+class StudyDesign:
+    """What the analysis is generic over, from the study config (the runtime): the conditions in
+    the config's order with their labels, the questionnaire items, the design (within, between,
+    mixed, with its groups) and the grid kind (maze, firefighter, oriented)."""
+
+    conditions: tuple[str, ...]
+    labels: Mapping[str, str] = field(default_factory=dict)
+    items: tuple[str, ...] | None = None  # None: the items found in the rows
+    design: str = "within"
+    groups: tuple[tuple[str, ...], ...] = ()
+    kind: str = "maze"
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "design": self.design,
+            "kind": self.kind,
+            "conditions": [{"name": c, "label": self.labels.get(c, c)} for c in self.conditions],
+            "groups": [list(g) for g in self.groups],
+            "items": list(self.items) if self.items is not None else None,
+        }
+
+
+def study_design(runtime: StudyRuntime) -> StudyDesign:
+    """The StudyDesign of a solved study."""
+    study = runtime.config.study
+    groups: tuple[tuple[str, ...], ...] = tuple(tuple(g) for g in study.groups)
+    if study.design == "between":
+        groups = tuple((c,) for c in runtime.policies)
+    elif study.design == "within":
+        groups = (tuple(runtime.policies),)
+    return StudyDesign(
+        conditions=tuple(runtime.policies),
+        labels=runtime.labels,
+        items=runtime.item_names,
+        design=study.design,
+        groups=groups,
+        kind=runtime.kind,
+    )
+
+
 def analyze(
     trajectories: Sequence[TrajectoryRow],
     questionnaires: Sequence[QuestionnaireRow],
@@ -78,27 +121,39 @@ def analyze(
     manual: Mapping[str, ManualState] | None = None,
     events: Iterable[EventRow] = (),
     sections: Sequence[tuple[str, ExtraSection]] | None = None,
+    design: StudyDesign | None = None,
 ) -> dict[str, Any]:
-    """Apply the exclusion rules, then Table 1, heatmap cells, questionnaire, rankings, extras."""
+    """Apply the exclusion rules, then Table 1, heatmap cells, questionnaire, rankings, extras;
+    over the design's conditions, labels and items (default: those the rows show, within)."""
     participant_ids = dict(participant_ids or {})
     for t in trajectories:
         participant_ids.setdefault(t.session_id, t.participant_id)
     test = [t for t in trajectories if t.maze in mazes]
+    if design is None:
+        found = tuple(conditions_of(test))
+        design = StudyDesign(conditions=found, groups=(found,))
     mark_hidden_steps(test, events)
     excl = evaluate(test, manual or {}, options, participant_ids)
     complete = [t for t in test if t.complete]
     included = [t for t in complete if t.session_id not in excl.excluded]
     result = paper_tables(
-        included, questionnaires, rankings, excl, model, mazes, goals, starts, options
+        included, questionnaires, rankings, excl, model, mazes, goals, starts, options, design
     )
     result["participants"] = participants_section(test, included, excl)
+    result["design"] = design.as_dict()
+    result["design"]["participants"] = {
+        c: len({t.session_id for t in included if t.policy == c}) for c in design.conditions
+    }
     context = ExtrasContext(
         model=model,
         options=options,
         mazes=tuple(mazes),
-        policies=TABLE_POLICIES,
+        policies=design.conditions,
         result=result,
         starts=dict(starts),
+        labels=dict(design.labels),
+        design=design.design,
+        groups=design.groups,
     )
     result.update(
         extras(included_rows(included, {t.session_id for t in included}), context, sections)
@@ -116,34 +171,80 @@ def paper_tables(
     goals: Mapping[str, Sequence[str]],
     starts: Mapping[str, str],
     options: AnalysisOptions,
+    design: StudyDesign | None = None,
 ) -> dict[str, Any]:
     """Table 1 and the heatmaps over the included trajectories; the questionnaire and rankings of
-    everyone but those the questionnaire rules exclude."""
+    everyone but those the questionnaire rules exclude. Conditions, labels and items are the
+    design's; heatmaps are per condition x maze, and per tank state on firefighter grids;
+    rankings count the sessions that ranked two robots or more (a between-subject session has
+    one)."""
+    if design is None:
+        found = tuple(conditions_of(included))
+        design = StudyDesign(conditions=found, groups=(found,))
+    conditions, labels = design.conditions, dict(design.labels)
+    tanks: tuple[str | None, ...] = ("empty", "full") if design.kind == "firefighter" else (None,)
     heatmaps = []
-    for policy in TABLE_POLICIES:
+    for policy in conditions:
         for maze in mazes:
             sel = [t for t in included if t.policy == policy and t.maze == maze]
-            hm = heatmap_cells(sel, options)
-            hm.update({"maze": maze, "policy": policy})
-            if model is not None:
-                try:
-                    hm["model_cell_error"] = dict(model.model_cell_error(maze, policy))
-                    hm["model_visits"] = dict(model.model_visits(maze, policy))
-                except (KeyError, ValueError):
-                    pass
-            heatmaps.append(hm)
+            for tank in tanks:
+                hm = heatmap_cells(sel, options, tank=tank)
+                hm.update({"maze": maze, "policy": policy, "label": labels.get(policy, policy)})
+                if tank is not None:
+                    hm["tank"] = tank
+                if model is not None:
+                    try:
+                        errors, visits = cell_model(
+                            model.model_cell_error(maze, policy),
+                            model.model_visits(maze, policy),
+                            tank,
+                        )
+                        hm["model_cell_error"], hm["model_visits"] = errors, visits
+                    except (KeyError, ValueError):
+                        pass
+                heatmaps.append(hm)
     kept_q = [q for q in questionnaires if q.session_id not in excl.questionnaire_excluded]
-    kept_r = [r for r in rankings if r.session_id not in excl.questionnaire_excluded]
+    kept_r = [
+        r
+        for r in rankings
+        if r.session_id not in excl.questionnaire_excluded and len(r.rank_anticipation) > 1
+    ]
     return {
         "options": options.as_dict(),
-        "table1": table1(included, model, mazes, goals, starts, options),
+        "table1": table1(included, model, mazes, goals, starts, options, conditions, labels),
         "heatmaps": heatmaps,
-        "questionnaire": questionnaire_summary(kept_q),
+        "questionnaire": questionnaire_summary(kept_q, conditions, design.items, labels),
         "rankings": {
-            "anticipation": ranking_tables(kept_r, "rank_anticipation"),
-            "logic": ranking_tables(kept_r, "rank_logic"),
+            "anticipation": ranking_tables(kept_r, "rank_anticipation", conditions),
+            "logic": ranking_tables(kept_r, "rank_logic", conditions),
         },
     }
+
+
+def cell_model(
+    cell_error: Mapping[str, float], visits: Mapping[str, float], tank: str | None
+) -> tuple[dict[str, float], dict[str, float]]:
+    """The model's per-state numbers by cell, for a heatmap: a maze's as they are; a firefighter
+    grid's states of one tank; an oriented grid's headings pooled, each cell's error weighted by
+    the expected visits of each heading (the error of a visit to the cell)."""
+    if all(":" not in k for k in cell_error):
+        return dict(cell_error), dict(visits)
+    err_sum: dict[str, float] = defaultdict(float)
+    visit_sum: dict[str, float] = defaultdict(float)
+    plain: dict[str, list[float]] = defaultdict(list)
+    for key, err in cell_error.items():
+        cell, _, suffix = key.partition(":")
+        if tank is not None and suffix != tank:
+            continue
+        v = float(visits.get(key, 0.0))
+        err_sum[cell] += v * float(err)
+        visit_sum[cell] += v
+        plain[cell].append(float(err))
+    errors = {
+        c: err_sum[c] / visit_sum[c] if visit_sum[c] > 0 else sum(plain[c]) / len(plain[c])
+        for c in plain
+    }
+    return errors, dict(visit_sum)
 
 
 def participants_section(
@@ -170,6 +271,7 @@ def run(
     """The analysis of one study's dataset with its solved model: what analysis.json answers."""
     rows, events = analysis_rows(dataset, runtime.config_id, runtime.content_hash, options)
     mazes = list(runtime.test_mazes)
+    design = study_design(runtime)
     result = analyze(
         rows.trajectories,
         rows.questionnaires,
@@ -183,6 +285,7 @@ def run(
         manual=rows.manual,
         events=events,
         sections=sections,
+        design=design,
     )
     result["participants"]["in_scope"] = len(rows.sessions)
     result["participants"]["left_out"] = rows.left_out
@@ -211,10 +314,12 @@ def exclusion_flags(
 __all__ = [
     "EXTRA_SECTIONS",
     "AnalysisRows",
+    "StudyDesign",
     "ExtraSection",
     "ExtrasContext",
     "analyze",
     "exclusion_flags",
     "extras",
     "run",
+    "study_design",
 ]

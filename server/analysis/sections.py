@@ -14,13 +14,33 @@ from solver import DEFAULT_LABELS
 
 
 def statistics_section(rows: list[Row], ctx: ExtrasContext) -> dict[str, Any]:
-    """Rank tests, mixed models, human against model and bootstrap CIs (docs/analysis.md)."""
-    labels = {p: DEFAULT_LABELS.get(p, p) for p in ctx.policies}
-    design = Design("within", ctx.policies, labels, ctx.mazes)
+    """Rank tests, mixed models, human against model and bootstrap CIs (docs/analysis.md):
+    within-subject tests for a within design, between-subject (group) tests for a between one;
+    a mixed design's groups each within, over the sessions of that group."""
+    if ctx.design == "mixed":
+        by_session: dict[str, set[str]] = {}
+        for r in rows:
+            by_session.setdefault(str(r["session_id"]), set()).add(str(r["condition"]))
+        groups = []
+        for group in ctx.groups:
+            members = {sid for sid, seen in by_session.items() if seen == set(group)}
+            sel = [r for r in rows if str(r["session_id"]) in members]
+            result = _statistics(sel, ctx, "within", tuple(group))
+            groups.append({"conditions": list(group), "sessions": len(members), **result})
+        return {"design": "mixed", "groups": groups}
+    kind = "between" if ctx.design == "between" else "within"
+    return _statistics(rows, ctx, kind, tuple(ctx.policies))
+
+
+def _statistics(
+    rows: list[Row], ctx: ExtrasContext, kind: str, conditions: tuple[str, ...]
+) -> dict[str, Any]:
+    labels = {p: ctx.labels.get(p, DEFAULT_LABELS.get(p, p)) for p in conditions}
+    design = Design(kind, conditions, labels, ctx.mazes)
     expectations = (
         None
         if ctx.model is None
-        else model_expectations(ctx.model, ctx.policies, ctx.mazes, ctx.starts)
+        else model_expectations(ctx.model, conditions, ctx.mazes, ctx.starts)
     )
     return compute_statistics(
         rows,

@@ -12,7 +12,7 @@ from sqlalchemy import create_engine
 from sqlalchemy.orm import Session
 
 from server.admin import store as admin_store
-from server.analysis import AnalysisOptions, analyze, rt_outliers
+from server.analysis import AnalysisOptions, StudyDesign, analyze, rt_outliers
 from server.analysis.charts import questionnaire_chart
 from server.analysis.heatmaps import render_heatmap
 from server.db.models import (
@@ -190,6 +190,8 @@ def run(dataset: Any, **opts: Any) -> dict[str, Any]:
         starts={m: "B1" for m in MAZES},
         options=AnalysisOptions(**opts),
         participant_ids=pids,
+        # the study's conditions come from its config (the runtime); here, the paper's three
+        design=StudyDesign(conditions=tuple(ORDER), labels={"mdp_s": "MDP-s"}),
     )
 
 
