@@ -1,5 +1,6 @@
 """The study config: one TOML file (tomllib); [study] and [analysis] validated with Pydantic at
-startup, the solver's tables by the solver's own readers (solver/config.py).
+startup (the protocol screens' tables in server/study/protocol.py), the solver's tables by the
+solver's own readers (solver/config.py).
 
 Every error names the file, the table/key and what is wrong: `file: [table] key: message`.
 """
@@ -24,6 +25,18 @@ from pydantic import (
 )
 
 from server.study.design import Arm, design_arms
+from server.study.protocol import (
+    PAPER_ITEMS,
+    RESERVED_ITEM_NAMES,
+    Choice,
+    Final,
+    Item,
+    Name,
+    Practice,
+    Questionnaire,
+    Texts,
+    _Strict,
+)
 from solver import (
     GRID_TABLES,
     POLICY_NAMES,
@@ -41,9 +54,7 @@ from solver.conditions import DEFAULT_CONDITIONS
 
 T = TypeVar("T")
 
-Name = Annotated[str, StringConstraints(pattern=r"^[A-Za-z][A-Za-z0-9_\-]{0,49}$")]
 CONDITION_NAME_MAX = 30  # trajectories.policy and questionnaire_responses.policy are String(30)
-Html = Annotated[str, StringConstraints(max_length=20_000)]
 
 
 class ConfigError(Exception):
@@ -53,95 +64,6 @@ class ConfigError(Exception):
         self.path, self.key, self.message = str(path), key, message
         where = f" [{key}]" if key else ""
         super().__init__(f"{path}:{where} {message}")
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-
-
-# Item names become request fields, database JSON keys and export columns: snake_case only.
-ItemName = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]{0,49}$")]
-RESERVED_ITEM_NAMES = ("client_id", "block")
-PAPER_ITEMS = ("anticipation", "logic", "surprise")  # the columns questionnaire_responses has
-
-
-class Item(_Strict):
-    name: ItemName
-    text: Annotated[str, StringConstraints(min_length=1, max_length=500)]
-
-
-class Choice(_Strict):
-    value: Name
-    label: Annotated[str, StringConstraints(min_length=1, max_length=200)]
-
-
-class Practice(_Strict):
-    """The learning phase: one maze, a (random) policy, cut after max_moves (about a minute)."""
-
-    enabled: bool = True
-    maze: Name = "P1"
-    layout: str | None = None  # its own layout, else the maze of that name in [mazes]
-    start: str | None = None
-    policy: str = "random"
-    max_moves: Annotated[int, Field(ge=1, le=1000)] = 40
-    robot_color: Name = "gray"
-
-
-class Texts(_Strict):
-    """Screen texts (HTML, trusted: they come from the experimenter's file). {color} in
-    block_intro_html is replaced by the robot's color name."""
-
-    consent_html: Html
-    instructions_html: Html
-    practice_intro_html: Html = ""
-    test_intro_html: Html = ""
-    block_intro_html: Html = ""
-    questionnaire_intro_html: Html = ""
-    final_intro_html: Html = ""
-    completion_html: Html = ""
-
-
-class Questionnaire(_Strict):
-    """The Likert items after each block: the study's own, in the order they are asked (the
-    paper's anticipation/logic/surprise also fill their own columns)."""
-
-    likert_labels: list[Annotated[str, StringConstraints(min_length=1, max_length=100)]]
-    items: list[Item]
-
-    @model_validator(mode="after")
-    def _check(self) -> Questionnaire:
-        if len(self.likert_labels) != 7:
-            raise ValueError(
-                f"likert_labels: 7 labels needed (a 7-point scale), got {len(self.likert_labels)}"
-            )
-        names = [i.name for i in self.items]
-        if not 1 <= len(names) <= 20:
-            raise ValueError(f"items: 1 to 20 items needed, got {len(names)}")
-        twice = [n for i, n in enumerate(names) if n in names[:i]]
-        if twice:
-            raise ValueError(f"items: {twice[0]!r} is listed twice")
-        reserved = [n for n in names if n in RESERVED_ITEM_NAMES]
-        if reserved:
-            raise ValueError(f"items: {reserved[0]!r} is a field of the request, not an item name")
-        return self
-
-
-class Final(_Strict):
-    age_min: int = Field(18, ge=0, le=150)
-    age_max: int = Field(120, ge=0, le=150)
-    genders: list[Choice]
-    self_describe_value: str | None = "self_describe"  # the gender value that asks for a text
-    rank_anticipation_prompt: str = "Rank the robots from easiest to most difficult to anticipate."
-    rank_logic_prompt: str = "Rank the robots from most logical to most unexpected."
-
-    @model_validator(mode="after")
-    def _check(self) -> Final:
-        if self.age_min > self.age_max:
-            raise ValueError(f"age_min: {self.age_min} > age_max {self.age_max}")
-        values = [g.value for g in self.genders]
-        if not values or len(set(values)) != len(values):
-            raise ValueError(f"genders: non-empty with distinct values needed, got {values}")
-        return self
 
 
 class StudySection(_Strict):
@@ -514,3 +436,21 @@ def _practice_grid(path: Path, layout: str, start: str | None, name: str, kind: 
         return parse_grid(layout, kind=kind, start=start, name=name)
     except (LayoutError, ValueError) as e:
         raise ConfigError(path, "study.practice.layout", str(e)) from e
+
+
+__all__ = [
+    "PAPER_ITEMS",
+    "RESERVED_ITEM_NAMES",
+    "AnalysisSection",
+    "Choice",
+    "ConfigError",
+    "Final",
+    "Item",
+    "LoadedConfig",
+    "Practice",
+    "Questionnaire",
+    "StudyConfig",
+    "StudySection",
+    "Texts",
+    "load_config",
+]
