@@ -16,6 +16,7 @@ import httpx
 import pytest
 
 from server import simulate
+from server.analysis.__main__ import main as offline_main
 from server.app import create_app
 from tests.admin.conftest import BEARER, TestClient, make_settings
 from tests.participant.conftest import Harness
@@ -39,15 +40,32 @@ def _run(harness: Harness, n: int, seed: int = 1) -> None:
     assert report.completed == n, [p.error for p in report.participants if not p.ok][:3]
 
 
+OPTIONS = {"mixed_models": "false", "outlier_sd": "0", "reflex": "false", "hidden": "false"}
+
+
 def _analysis(harness: Harness) -> dict[str, Any]:
-    r = harness.client().get(
-        "/api/admin/analysis.json",
-        params={"mixed_models": "false", "outlier_sd": 0, "reflex": "false", "hidden": "false"},
-        headers=BEARER,
-    )
+    r = harness.client().get("/api/admin/analysis.json", params=OPTIONS, headers=BEARER)
     assert r.status_code == 200, r.text
     result: dict[str, Any] = r.json()
     return result
+
+
+def _offline_agrees(harness: Harness, server: dict[str, Any], tmp_path: Path, capsys: Any) -> None:
+    """`python -m server.analysis BUNDLE` gives the server's analysis (the study solved again
+    from the bundle's config, the rows read back from its CSV files)."""
+    bundle = tmp_path / "bundle.zip"
+    r = harness.client().get("/api/admin/export/bundle.zip", headers=BEARER)
+    assert r.status_code == 200
+    bundle.write_bytes(r.content)
+    capsys.readouterr()
+    args = [f"--option={k}={v}" for k, v in OPTIONS.items()]
+    assert offline_main([str(bundle), "--json", *args]) == 0
+    local = json.loads(capsys.readouterr().out)
+
+    def strip(result: dict[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in result.items() if k != "generated_at"}
+
+    assert strip(local) == strip(server)
 
 
 @pytest.fixture
@@ -73,7 +91,9 @@ def _harness(make_harness: Callable[..., Harness], text: str) -> Harness:
     return make_harness(text)
 
 
-def test_firefighter_analysis(make_harness: Callable[..., Harness]) -> None:
+def test_firefighter_analysis(
+    make_harness: Callable[..., Harness], tmp_path: Path, capsys: Any
+) -> None:
     harness = _harness(make_harness, example(FIREFIGHTER, firefighter_moves="12"))
     _run(harness, 6)
     result = _analysis(harness)
@@ -103,6 +123,7 @@ def test_firefighter_analysis(make_harness: Callable[..., Harness]) -> None:
     assert {r["state"].split(":")[1] for r in rows} == {"empty", "full"}
     trajs = harness.client().get("/api/admin/export/trajectories.json", headers=BEARER).json()
     assert all(len(t["states"].split(">")) == t["moves"] + 1 for t in trajs)
+    _offline_agrees(harness, result, tmp_path, capsys)
 
 
 def test_oriented_analysis(make_harness: Callable[..., Harness]) -> None:
@@ -124,7 +145,9 @@ def test_oriented_analysis(make_harness: Callable[..., Harness]) -> None:
     assert {p["predicted_action"] for p in preds} <= {"forward", "turn_left", "turn_right"}
 
 
-def test_between_design_with_its_own_items(make_harness: Callable[..., Harness]) -> None:
+def test_between_design_with_its_own_items(
+    make_harness: Callable[..., Harness], tmp_path: Path, capsys: Any
+) -> None:
     head, _, rest = short(
         ["plain", "soft"],
         '[conditions.plain]\npolicy = "mdp_s"\nlabel = "Plain"\n'
@@ -155,3 +178,4 @@ def test_between_design_with_its_own_items(make_harness: Callable[..., Harness])
     assert all(q["logic"] is None and q["anticipation"] is not None for q in qs)
     page = harness.client().get("/admin/analysis", headers=BEARER)
     assert page.status_code == 200 and "Plain" in page.text and "Soft" in page.text
+    _offline_agrees(harness, result, tmp_path, capsys)
