@@ -33,7 +33,7 @@ from server.participant import pages as participant_pages
 from server.participant import routes as participant_routes
 from server.participant.cache import HotPathCache
 from server.settings import Settings
-from server.study.config import LoadedConfig, load_config
+from server.study.config import ConfigError, LoadedConfig, load_config
 from server.study.registry import record_study, solver_version
 from server.study.runtime import StudyRuntime, build_runtime, solve_all
 
@@ -156,7 +156,11 @@ def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
-        services.started(await run_in_threadpool(startup, services, loaded))
+        try:
+            services.started(await run_in_threadpool(startup, services, loaded))
+        except ConfigError as e:  # a condition ill-defined on a maze: only the solve can tell
+            log.error("cannot start: %s", e)
+            raise
         services.writer.start()
         if freeze_gc:
             freeze_startup_objects()
