@@ -5,7 +5,8 @@ server module and never touches the database; it lives in server/ only so that
     python -m server.simulate --url http://127.0.0.1:8000 --participants 20 [--observer model]
                               [--tau 0.1] [--seed 0] [--concurrency 10] [--timeout 600]
 
-Each participant has its own cookie jar: GET /?participant=ID, consent, every step of every trial
+Each participant has its own cookie jar: GET /?participant=ID, consent (which creates the session),
+every step of every trial (the robot's move taken from each prediction's acknowledgement)
 (client UUIDs, retried with the same UUID on transport errors and 5xx), the questionnaire after
 each block, the final questionnaire, complete. Observers:
 
@@ -56,7 +57,7 @@ class ParticipantResult:
     session_id: str | None = None
     completion_code: str | None = None
     predictions: int = 0
-    errors: int = 0  # against the robot's actions sent by the server (every step)
+    errors: int = 0  # against the robot's moves in the acknowledgements (every step)
     ok: bool = False
     error: str | None = None
 
@@ -120,18 +121,18 @@ class Observer:
                 self._models[key] = None
         return self._models[key]
 
-    def predict(self, trial: dict[str, Any], step: int) -> str:
-        """The key pressed at `step` of `trial` (one entry of GET /api/session `trials`)."""
+    def predict(self, trial: dict[str, Any], at: str) -> str:
+        """The key pressed in `trial` (one entry of GET /api/session `trials`) with the robot at
+        `at`: its state key where the trial has states (tank, heading), else its cell."""
         oriented = trial.get("kind") == "oriented"
         keys = ORIENTED_KEYS if oriented else ACTION_KEYS
         if self.kind == "random":
             return keys[int(self.rng.integers(len(keys)))]
         model = self.model(trial)
-        state = trial["states"][step] if trial.get("states") else trial["cells"][step]
         if self.kind == "softmax":
-            q = model.q.get(state) if model else None
+            q = model.q.get(at) if model else None
             return self._softmax(q) if q else keys[int(self.rng.integers(len(keys)))]
-        options = ((model.psi if model else {}).get(state)) or list(keys)
+        options = ((model.psi if model else {}).get(at)) or list(keys)
         if self.kind == "biased":
             order = [ORIENTED_ORDER_NAMES[c] for c in "flr"] if oriented else self.order
             return next((a for a in order if a in options), options[0])
@@ -212,10 +213,17 @@ async def run_participant(
             block = int(trial["block"])
             block_color[block] = trial["robot_color"]
             answered = set(trial.get("answered", []))
-            for step, action in enumerate(trial["actions"]):
+            # The robot's moves arrive one at a time, in each prediction's acknowledgement
+            # (study.reveal = "after_prediction"); the state holds cells[0..k] only.
+            cells = list(trial["cells"])
+            # The state keys (firefighter tank, oriented heading) arrive the same way.
+            states = list(trial["states"]) if trial.get("states") is not None else None
+            n_steps = int(trial.get("steps", len(trial.get("actions", []))))
+            for step in range(n_steps):
                 if step in answered:
                     continue
-                key = observer.predict(trial, step)
+                at = states[step] if states is not None else cells[step]
+                key = observer.predict(trial, at)
                 rt = response_time(rng)
                 clock += delay
                 onset = clock
@@ -232,9 +240,15 @@ async def run_participant(
                     "time_origin": time_origin,
                     "early_presses": 0,
                 }
-                _check(await _request(client, "POST", "/api/predictions", json=body), "prediction")
+                ack = _check(
+                    await _request(client, "POST", "/api/predictions", json=body), "prediction"
+                )
+                if len(cells) == step + 1:
+                    cells.append(ack["next_cell"])
+                if states is not None and len(states) == step + 1:
+                    states.append(ack["next_state"])
                 result.predictions += 1
-                wrong = int(key != action)
+                wrong = int(key != ack["robot_action"])
                 result.errors += wrong
                 block_errors.setdefault(block, []).append(wrong)
             if rng.random() < blur_p:

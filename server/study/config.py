@@ -26,16 +26,20 @@ from pydantic import (
 
 from server.study.design import Arm, design_arms
 from server.study.protocol import (
+    DEFAULT_MARKERS,
+    MIN_ROBOT_CONTRAST,
     PAPER_ITEMS,
     RESERVED_ITEM_NAMES,
     Choice,
     Final,
+    HexColor,
     Item,
     Name,
     Practice,
     Questionnaire,
     Texts,
     _Strict,
+    contrast_ratio,
 )
 from solver import (
     GRID_TABLES,
@@ -89,11 +93,26 @@ class StudySection(_Strict):
     bias_sampling: Literal["uniform", "balanced"] = "balanced"
     robot_colors: list[Name]
     shuffle_colors: bool = True
-    colors: dict[str, Annotated[str, StringConstraints(pattern=r"^#[0-9a-fA-F]{6}$")]]
+    colors: dict[str, HexColor]
+    # A marker per robot color (one or two characters), shown in the maze, the questionnaires and
+    # the rankings so that robots are told apart without color vision; unset colors get a shape.
+    markers: dict[str, Annotated[str, StringConstraints(min_length=1, max_length=2)]] = {}
+    floor_color: HexColor = "#faf8f2"
+    goal_color: HexColor = "#fff3b0"
     max_moves: int = Field(500, ge=1, le=100_000)  # safety cap on a sampled test trajectory
     # A firefighter trajectory's length: the domain has no terminal state.
     firefighter_moves: int = Field(30, ge=1, le=10_000)
     move_delay_ms: int = Field(300, ge=0, le=10_000)
+    # When the robot's moves reach the page: one at a time in the acknowledgement of each stored
+    # prediction ("after_prediction"), or the whole trajectory in GET /api/session ("upfront": the
+    # page never waits for the network, but the answer key is in the page; docs/timing.md).
+    reveal: Literal["after_prediction", "upfront"] = "after_prediction"
+    # The chosen arrow shown for key_feedback_ms after a press (never whether it was right).
+    key_feedback: bool = True
+    key_feedback_ms: int = Field(150, ge=0, le=2_000)
+    # The device check before consent: the smallest window (CSS pixels) the task fits in.
+    min_window_width: int = Field(1000, ge=200, le=10_000)
+    min_window_height: int = Field(600, ge=200, le=10_000)
     feedback: bool = False
     fullscreen: bool = True
     resume_by_participant_id: bool = True
@@ -188,9 +207,22 @@ class StudySection(_Strict):
                 f"robot_colors: {needed} distinct colors needed (one per block), "
                 f"got {self.robot_colors}"
             )
-        for c in [*self.robot_colors, self.practice.robot_color]:
+        robots = [*self.robot_colors, self.practice.robot_color]
+        for c in robots:
             if c not in self.colors:
                 raise ValueError(f"colors: no CSS color for robot color {c!r}")
+        for c in dict.fromkeys(robots):
+            for what, other in (("floor_color", self.floor_color), ("goal_color", self.goal_color)):
+                ratio = contrast_ratio(self.colors[c], other)
+                if ratio < MIN_ROBOT_CONTRAST:
+                    raise ValueError(
+                        f"colors.{c}: {self.colors[c]} has a contrast of {ratio:.2f}:1 with "
+                        f"{what} {other}; at least {MIN_ROBOT_CONTRAST:.0f}:1 is needed"
+                    )
+        markers = self.robot_markers
+        shown = [markers[c] for c in dict.fromkeys(robots)]
+        if len(set(shown)) != len(shown):
+            raise ValueError(f"markers: each robot needs its own marker, got {shown}")
         if self.practice.policy.split(":")[0] not in POLICY_NAMES:
             raise ValueError(f"practice.policy: unknown policy {self.practice.policy!r}")
         if self.completion_redirect and not self.completion_redirect.startswith(
@@ -198,6 +230,16 @@ class StudySection(_Strict):
         ):
             raise ValueError("completion_redirect: must be an http(s) URL template with {code}")
         return self
+
+    @property
+    def robot_markers(self) -> dict[str, str]:
+        """Every color's marker: the configured one, else the next unused default shape."""
+        out = dict(self.markers)
+        free = [m for m in DEFAULT_MARKERS if m not in out.values()]
+        for c in self.colors:
+            if c not in out:
+                out[c] = free.pop(0) if free else c[:1].upper()
+        return out
 
     def _check_design(self, names: list[str], where: str) -> None:
         """The design's own keys: policy_orders (within), blocks (between), groups (mixed)."""
@@ -452,5 +494,6 @@ __all__ = [
     "StudyConfig",
     "StudySection",
     "Texts",
+    "contrast_ratio",
     "load_config",
 ]

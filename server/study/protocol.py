@@ -1,6 +1,6 @@
 """The study's protocol screens in the config ([study.practice], [study.texts],
-[study.questionnaire], [study.final]): frozen Pydantic models, validated at startup with the rest
-of [study] (server/study/config.py)."""
+[study.questionnaire], [study.final]) as frozen Pydantic models, and the robots' palette rules
+(contrast, markers); validated at startup with the rest of [study] (server/study/config.py)."""
 
 from __future__ import annotations
 
@@ -45,17 +45,28 @@ class Practice(_Strict):
 
 
 class Texts(_Strict):
-    """Screen texts (HTML, trusted: they come from the experimenter's file). {color} in
-    block_intro_html is replaced by the robot's color name."""
+    """Screen texts (HTML, trusted: they come from the experimenter's file). {color} (the robot's
+    color name) and {marker} (its marker) are filled in by the page in the block and
+    questionnaire texts; block 1 shows first_block_intro_html when it is set (it should not
+    speak of "the previous robot"), every later block block_intro_html."""
 
     consent_html: Html
     instructions_html: Html
     practice_intro_html: Html = ""
     test_intro_html: Html = ""
+    first_block_intro_html: Html = ""
     block_intro_html: Html = ""
     questionnaire_intro_html: Html = ""
     final_intro_html: Html = ""
     completion_html: Html = ""
+    # The consent page: who to contact, the ethics approval, how to withdraw (each shown when set),
+    # and the page shown after "No, I do not agree".
+    consent_contact_html: Html = ""
+    consent_ethics_html: Html = ""
+    consent_withdraw_html: Html = ""
+    declined_html: Html = (
+        "<p>You chose not to take part. Thank you for your time; you can close this page.</p>"
+    )
 
 
 class Questionnaire(_Strict):
@@ -99,3 +110,22 @@ class Final(_Strict):
         if not values or len(set(values)) != len(values):
             raise ValueError(f"genders: non-empty with distinct values needed, got {values}")
         return self
+
+
+def relative_luminance(color: str) -> float:
+    """WCAG 2 relative luminance of "#rrggbb"."""
+    channels = [int(color[i : i + 2], 16) / 255 for i in (1, 3, 5)]
+    linear = [c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in channels]
+    return 0.2126 * linear[0] + 0.7152 * linear[1] + 0.0722 * linear[2]
+
+
+def contrast_ratio(a: str, b: str) -> float:
+    """WCAG 2 contrast ratio of two "#rrggbb" colors (1..21)."""
+    high, low = sorted((relative_luminance(a), relative_luminance(b)), reverse=True)
+    return (high + 0.05) / (low + 0.05)
+
+
+MIN_ROBOT_CONTRAST = 3.0  # WCAG 2.1 1.4.11, non-text contrast: every robot vs the floor and goal
+# Shapes, not letters: a letter would read as a word ("G" for goal, "B" for blue in one language).
+DEFAULT_MARKERS = ("●", "▲", "■", "◆", "★", "✚", "⬟", "✖")
+HexColor = Annotated[str, StringConstraints(pattern=r"^#[0-9a-fA-F]{6}$")]

@@ -55,6 +55,7 @@ def test_exclusions_pilots_and_exports(app: FastAPI) -> None:
     # A participant whose page lost the focus in block 1, maze 0.
     page = new_client(app)
     assert page.get("/", params={"participant": "blurry"}).status_code == 200
+    assert page.post("/api/consent", json={}).status_code == 200  # a session exists from consent
     event = {"client_id": "8f0c1d7e-1111-4a4a-9b9b-000000000001", "kind": "blur", "block": 1,
              "maze_position": 0, "client_ts": 1234.56789012}  # fmt: skip
     assert page.post("/api/events", json=event).status_code == 200
