@@ -140,8 +140,13 @@ def prediction(
         "block": trial["block"],
         "maze_position": trial["maze_position"],
         "step": step,
-        # The robot's move when the state has revealed it (upfront), else any arrow.
-        "key": key or (trial["actions"][step] if step < len(trial["actions"]) else "up"),
+        # The robot's move when the state has revealed it (upfront), else any of the robot's keys.
+        "key": key
+        or (
+            trial["actions"][step]
+            if step < len(trial["actions"])
+            else ("forward" if trial.get("kind") == "oriented" else "up")
+        ),
         "rt_ms": 512.25,
         "onset_ts": 1000.5,
         "key_ts": 1512.75,
@@ -166,11 +171,14 @@ def final_body(colors: list[str], **extra: Any) -> dict[str, Any]:
 
 
 def run_whole_study(c: TestClient) -> dict[str, Any]:
-    """Consent, every step, every questionnaire, the final questionnaire; returns the state."""
+    """Consent, every step not yet answered, every questionnaire, the final questionnaire;
+    returns the state."""
     assert c.post("/api/consent", json={}).status_code == 200
     state = c.get("/api/session").json()
     for trial in state["trials"]:
         for step in range(trial["steps"]):
+            if step in trial["answered"]:
+                continue
             r = c.post("/api/predictions", json=prediction(trial, step))
             assert r.status_code == 200, r.text
     n_blocks = max(t["block"] for t in state["trials"])

@@ -34,6 +34,22 @@ def _first_test_trial(state: dict[str, Any]) -> dict[str, Any]:
     return next(t for t in state["trials"] if t["phase"] == "test")
 
 
+def _walk(c: Any, trial: dict[str, Any], key: str) -> tuple[list[str], list[str], list[str]]:
+    """Predict every step of `trial` with `key`; the whole trajectory as the acknowledgements
+    revealed it, one move at a time (docs/api.md "Reveal"): (cells, states, actions)."""
+    cells, states, actions = list(trial["cells"]), list(trial["states"]), list(trial["actions"])
+    assert len(cells) == len(states) == 1 and actions == []  # nothing ahead of step 0
+    for step in range(trial["steps"]):
+        r = c.post("/api/predictions", json=prediction(trial, step, key=key))
+        assert r.status_code == 200, r.text
+        ack = r.json()
+        assert list(ack) == ["client_id", "received_at", "robot_action", "next_cell", "next_state"]
+        actions.append(ack["robot_action"])
+        cells.append(ack["next_cell"])
+        states.append(ack["next_state"])
+    return cells, states, actions
+
+
 def test_oriented_trials_carry_headings_and_take_three_keys(
     make_harness: Callable[..., Harness],
 ) -> None:
@@ -43,28 +59,31 @@ def test_oriented_trials_carry_headings_and_take_three_keys(
     state = c.get("/api/session").json()
     trial = _first_test_trial(state)
     assert trial["kind"] == "oriented"
-    assert len(trial["states"]) == len(trial["cells"]) == len(trial["actions"]) + 1
-    assert trial["states"][0] == f"{trial['cells'][0]}:N"  # the robot starts facing North
-    assert set(trial["actions"]) <= set(ORIENTED_ACTIONS)
-    assert all(
-        s.split(":")[0] == cell for s, cell in zip(trial["states"], trial["cells"], strict=True)
-    )
+    assert trial["states"] == [f"{trial['cells'][0]}:N"]  # the robot starts facing North
     # the maze's arrow names are not moves of this robot: 422 naming the key, nothing stored
     r = c.post("/api/predictions", json=prediction(trial, 0, key="up"))
     assert r.status_code == 422 and r.json()["message"].startswith("key:"), r.text
-    for step in range(len(trial["actions"])):
-        r = c.post("/api/predictions", json=prediction(trial, step, key="turn_right"))
-        assert r.status_code == 200, r.text
+    cells, states, actions = _walk(c, trial, "turn_right")
+    assert len(states) == len(cells) == len(actions) + 1 == trial["steps"] + 1
+    assert set(actions) <= set(ORIENTED_ACTIONS)
+    assert all(s.split(":")[0] == cell for s, cell in zip(states, cells, strict=True))
+    # once answered, the state holds the whole trajectory, as the acknowledgements told it
+    shown = next(
+        t
+        for t in c.get("/api/session").json()["trials"]
+        if (t["block"], t["maze_position"]) == (trial["block"], trial["maze_position"])
+    )
+    assert (shown["cells"], shown["states"], shown["actions"]) == (cells, states, actions)
     with harness.db() as db:
         rows = db.scalars(
             select(Prediction).join(Trial, Trial.id == Prediction.trajectory_id)
             .where(Trial.block == trial["block"], Trial.maze_position == trial["maze_position"])
             .order_by(Prediction.step)
         ).all()  # fmt: skip
-        assert [r.state for r in rows] == trial["states"][:-1]
+        assert [r.state for r in rows] == states[:-1]
         assert {r.predicted_action for r in rows} == {"turn_right"}
-        assert [r.robot_action for r in rows] == trial["actions"]
-        assert [r.correct for r in rows] == [a == "turn_right" for a in trial["actions"]]
+        assert [r.robot_action for r in rows] == actions
+        assert [r.correct for r in rows] == [a == "turn_right" for a in actions]
 
 
 def test_firefighter_trials_carry_the_tank_and_last_the_configured_moves(
@@ -73,18 +92,24 @@ def test_firefighter_trials_carry_the_tank_and_last_the_configured_moves(
     harness = make_harness(example(FIREFIGHTER, firefighter_moves="12"))
     c = harness.participant("f-1")
     state = c.get("/api/session").json()
+    assert state["trials"] == []  # no session before consent
+    assert c.post("/api/consent", json={}).status_code == 200
+    state = c.get("/api/session").json()
     tests = [t for t in state["trials"] if t["phase"] == "test"]
     assert {t["kind"] for t in tests} == {"firefighter"} and len(tests) == 9
-    assert all(len(t["actions"]) == 12 for t in tests)  # no goal: exactly firefighter_moves
+    assert all(t["steps"] == 12 for t in tests)  # no goal: exactly firefighter_moves
     practice = state["trials"][0]
-    assert practice["phase"] == "practice" and len(practice["actions"]) == 30
+    assert practice["phase"] == "practice" and practice["steps"] == 30
     for t in tests:
-        assert t["states"][0].endswith(":empty")  # the tank starts empty
-        assert {s.split(":")[1] for s in t["states"]} <= {"empty", "full"}
+        assert t["states"] == [f"{t['cells'][0]}:empty"]  # the tank starts empty
     r = c.post("/api/predictions", json=prediction(tests[0], 0, key="forward"))
     assert r.status_code == 422, r.text  # an oriented key on a firefighter grid
+    _cells, states, actions = _walk(c, tests[0], "up")
+    assert len(actions) == 12 and {s.split(":")[1] for s in states} <= {"empty", "full"}
     done = run_whole_study(c)
     assert done["progress"]["answered"] == done["progress"]["total"]
+    for t in done["trials"]:  # every trial answered: all of it shown
+        assert len(t["actions"]) == t["steps"] and len(t["states"]) == t["steps"] + 1
     with harness.db() as db:
         states = db.scalars(select(Prediction.state).where(Prediction.state.is_not(None))).all()
         assert len(states) == done["progress"]["total"]
@@ -170,7 +195,7 @@ def test_observers_read_the_robots_state() -> None:
         cold = simulate.Observer("softmax", rng, tau=1e-4)
         model = simulate.Observer("model", rng)
         random_keys = simulate.Observer("random", rng)
-        for step, state in enumerate(traj.states[:-1]):
-            assert cold.predict(trial, step) in sol.observer_psi[state], (path.name, state)
-            assert model.predict(trial, step) in sol.observer_psi[state]
-            assert random_keys.predict(trial, step) in sol.actions
+        for state in traj.states[:-1]:
+            assert cold.predict(trial, state) in sol.observer_psi[state], (path.name, state)
+            assert model.predict(trial, state) in sol.observer_psi[state]
+            assert random_keys.predict(trial, state) in sol.actions

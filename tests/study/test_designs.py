@@ -44,6 +44,13 @@ def _simulate(harness: Harness, n: int = N, **kw: Any) -> simulate.SimulationRep
     return report
 
 
+def _consent(harness: Harness, pid: str) -> None:
+    """A participant who enters and consents: a session (and its assignment) exists from consent
+    on (docs/api.md "Identity"), so an entry alone draws nothing."""
+    r = harness.participant(pid).post("/api/consent", json={})
+    assert r.status_code == 200, r.text
+
+
 def _assignments(harness: Harness) -> list[Assignment]:
     """The assignments of this harness's study (apps of one test share its database)."""
     with harness.db() as db:
@@ -75,7 +82,7 @@ def test_within_a_given_latin_square_of_orders(make_harness: Callable[..., Harne
     square += ' ["pred_action", "mdp_s", "mdp_b"]]'
     harness = make_harness(short(["mdp_s", "mdp_b", "pred_action"], policy_orders=square))
     for i in range(N):
-        harness.participant(f"w-{i}")
+        _consent(harness, f"w-{i}")
     orders = Counter(tuple(a.policy_order) for a in _assignments(harness))
     assert set(orders.values()) == {20} and len(orders) == 3, orders
 
@@ -131,7 +138,7 @@ def test_latin_maze_orders_are_balanced(make_harness: Callable[..., Harness], de
     names = ["mdp_s", "pred_action"]
     harness = make_harness(seven(names, maze_order='"latin"', design=f'"{design}"'))
     for i in range(N):
-        harness.participant(f"l-{i}")
+        _consent(harness, f"l-{i}")
     rows = _assignments(harness)
     free = ["M1", "M2", "M3", "M4", "M5", "M7"]  # test_mazes order without the fixed M6
     square = [[free[i] for i in row] for row in williams_rows(6)]
@@ -157,12 +164,12 @@ def test_latin_maze_orders_are_balanced(make_harness: Callable[..., Harness], de
 def test_fixed_and_shuffled_maze_orders(make_harness: Callable[..., Harness]) -> None:
     fixed = make_harness(seven(["mdp_s"], maze_order='"fixed"', fixed_positions="{}"))
     for i in range(5):
-        fixed.participant(f"f-{i}")
+        _consent(fixed, f"f-{i}")
     for a in _assignments(fixed):
         assert a.maze_orders == [[f"M{i}" for i in range(1, 8)]] and a.latin_row is None
     shuffled = make_harness(seven(["mdp_s", "pred_action"], id='"seven-shuffle"'))
     for i in range(30):
-        shuffled.participant(f"s-{i}")
+        _consent(shuffled, f"s-{i}")
     orders = [a.maze_orders for a in _assignments(shuffled)]
     assert all(block[3] == "M6" for o in orders for block in o)
     assert len(Counter(o[0][0] for o in orders)) > 2  # shuffled: several first mazes
