@@ -173,7 +173,7 @@ function mazeCaption(layout, kind) {
     items.push(element("span", { className: "legend legend-tank", text: "drop on the robot: its tank is full" }));
   }
   if (kind === "oriented") {
-    items.push(element("span", { className: "legend legend-heading", text: "the white point shows where the robot faces" }));
+    items.push(element("span", { className: "legend legend-heading", text: "the white arrowhead shows where the robot faces" }));
   }
   if (has("~")) {
     items.push(element("span", { className: "legend legend-slippery", text: "slippery: the robot may slide two cells" }));
