@@ -9,6 +9,7 @@ import json
 import random
 import subprocess
 import sys
+import time
 import uuid
 from collections.abc import Callable
 from pathlib import Path
@@ -17,7 +18,7 @@ from typing import Any
 import pytest
 
 from tests.browser.conftest import ROOT, LiveServer
-from tests.browser.driver import AWAITING, MAZE, Driver
+from tests.browser.driver import AWAITING, MAZE, Driver, read_prompt
 from tests.study.texts import FIREFIGHTER, ORIENTED, example
 
 pytestmark = pytest.mark.browser
@@ -225,3 +226,58 @@ def test_task_captions_explain_the_marks(
         text = page.inner_text("[data-testid=maze-caption]")
         for word in words:
             assert word in text, (kind, word, text)
+
+
+@pytest.mark.parametrize("kind", ["firefighter", "oriented"])
+def test_the_next_state_waits_for_its_acknowledgement_with_the_network_cut(
+    page: Any,
+    browser_context: Any,
+    live_servers: Callable[[Path], LiveServer],
+    task_configs: dict[str, Path],
+    kind: str,
+) -> None:
+    """The tank or heading after a move reaches the page only in the prediction's
+    acknowledgement (docs/api.md "Reveal"): before the press no page, storage or state holds
+    the next states; offline, the robot stays as it was (the late note shown); once back online
+    the page draws the stored trajectory's next state by itself."""
+    server = live_servers(task_configs[kind])
+    pid = f"{kind}-late-{uuid.uuid4().hex[:8]}"
+    page.goto(f"{server.base_url}/?participant={pid}")
+    driver = Driver(page)
+    assert driver.run_until("maze") == "maze"
+    page.wait_for_selector(AWAITING)
+    prompt = read_prompt(page)
+    row = server.query(
+        "SELECT t.cells, t.states FROM trajectories t WHERE t.session_id = ? AND t.block = ?"
+        " AND t.maze = ?",
+        (server.session_pk(pid), prompt.block, prompt.maze),
+    )[0]
+    states = list(json.loads(row["states"]))
+    step = prompt.step
+    assert _shown_state(_read(page)) == states[step]
+    html = page.content()
+    storage = page.evaluate("() => JSON.stringify(Object.assign({}, window.localStorage))")
+    state = json.loads(page.evaluate("async () => (await fetch('/api/session')).text()"))
+    trial = next(
+        t for t in state["trials"] if (t["block"], t["maze"]) == (prompt.block, prompt.maze)
+    )
+    assert trial["states"] == states[: step + 1]
+    assert json.dumps(states[step + 1 :]) not in html + storage + json.dumps(state)
+
+    browser_context.set_offline(True)
+    pressed_at = time.monotonic()
+    page.keyboard.press("ArrowUp")  # forward (oriented), up (firefighter)
+    page.wait_for_selector("[data-testid=late]:not(.is-hidden)", timeout=3000)
+    time.sleep(max(0.0, 3.0 - (time.monotonic() - pressed_at)))
+    attrs = _read(page)
+    assert (int(attrs["step"]), _shown_state(attrs)) == (step, states[step])
+    assert page.evaluate("() => window.__study.outbox.pending") >= 1
+    browser_context.set_offline(False)
+    page.wait_for_selector(
+        f'[data-testid=maze][data-step="{step + 1}"][data-awaiting="true"]', timeout=15000
+    )
+    attrs = _read(page)
+    assert _shown_state(attrs) == states[step + 1]
+    _check_drawing(page, attrs)
+    assert page.is_hidden("[data-testid=late]")
+    assert not page.js_errors, page.js_errors
