@@ -1,9 +1,10 @@
 """How long the paper protocol takes a participant: the basis of the consent text's estimate.
 
-    .venv/bin/python benchmarks/session_length.py [--participants 30]
+    .venv/bin/python benchmarks/session_length.py [--participants 30] [--config CONFIG.toml]
 
-Starts `python -m server` with study_configs/paper.toml on SQLite, runs `python -m server.simulate`
-(the HTTP client of the participant API) for `--participants` participants, and reads the stored
+Starts `python -m server` with study_configs/paper.toml (or --config) on SQLite, runs
+`python -m server.simulate` (the HTTP client of the participant API) for `--participants`
+participants, and reads the stored
 trajectories: steps per session (practice and test). The time is then
     steps x (response time + key-to-next-prompt) + the screens' reading and answering time,
 with the response time the paper's mean per step (Table 1: 499, 400 and ~380 ms for the three
@@ -38,9 +39,13 @@ SCREENS_S = 90 + 60 + 10 + 10 + 3 * 10 + 3 * 30 + 60
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--participants", type=int, default=30)
+    parser.add_argument(
+        "--config", type=Path, default=ROOT / "study_configs" / "paper.toml",
+        help="the study config (its screens are assumed to be the paper's)",
+    )  # fmt: skip
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="pl-length-") as tmp:
-        server = LiveServer(Path(tmp), config=ROOT / "study_configs" / "paper.toml")
+        server = LiveServer(Path(tmp), config=args.config.resolve())
         server.start(timeout=300)
         try:
             report = run(server.url, args.participants, concurrency=10, timeout_s=900)
@@ -63,7 +68,7 @@ def main() -> int:
     q = statistics.quantiles(minutes, n=10)
     print("command: benchmarks/session_length.py " + " ".join(sys.argv[1:]))
     print(
-        f"{len(minutes)} simulated sessions of paper.toml: practice steps median "
+        f"{len(minutes)} simulated sessions of {args.config.name}: practice steps median "
         f"{statistics.median(steps['practice'])}, test steps median "
         f"{statistics.median(steps['test'])} (min {min(steps['test'])}, max {max(steps['test'])})"
     )
