@@ -37,7 +37,7 @@ from server.participant.cache import HotPathCache
 from server.participant.entry_limit import EntryLimiter
 from server.participant.links import Links
 from server.settings import Settings
-from server.study.config import LoadedConfig, load_config
+from server.study.config import ConfigError, LoadedConfig, load_config
 from server.study.registry import record_study, solver_version
 from server.study.runtime import StudyRuntime, build_runtime, solve_all
 
@@ -182,7 +182,11 @@ def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
-        services.started(await run_in_threadpool(startup, services, loaded))
+        try:
+            services.started(await run_in_threadpool(startup, services, loaded))
+        except ConfigError as e:  # a condition ill-defined on a maze: only the solve can tell
+            log.error("cannot start: %s", e)
+            raise
         services.writer.start()
         if freeze_gc:
             freeze_startup_objects()

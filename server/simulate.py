@@ -11,11 +11,15 @@ every step of every trial (the robot's move taken from each prediction's acknowl
 each block, the final questionnaire, complete. Observers:
 
 - model:  the paper's observer model, uniformly among the argmax of mdp_s: the solver's
-          observer_psi for the layout received from GET /api/session (parsed and solved here).
-- biased: the first observer_psi action in a fixed order (urdl).
-- random: any of the four keys.
-- softmax: a key drawn with p(a) proportional to exp(Q(s, a) / tau), Q the task MDP's (the
-          solver's task_q for the layout received); --tau in Q units (a move costs 0.04).
+          observer_psi for the layout received from GET /api/session (parsed and solved here,
+          as the trial's grid kind: maze, firefighter or oriented; keyed by the robot's state,
+          its tank or heading included).
+- biased: the first observer_psi action in a fixed order (urdl; flr for the oriented robot).
+- random: any of the trial's keys (four arrows; forward, turn_left, turn_right when oriented).
+- softmax: the Background's Boltzmann observer, a key drawn with p(a) proportional to
+          exp(Q(s, a) / tau), Q the task MDP's (the solver's task_q for the trial's grid, at the
+          robot's state); --tau in Q units (a move costs 0.04): tau -> 0 is the uniform argmax
+          of `model`, a large tau answers nearly at random.
 
 Response times are human-like: lognormal around 450 ms, with ~5 % "reflex" answers < 150 ms.
 Timestamps follow a simulated performance clock; nothing sleeps, so a run is bounded by the
@@ -40,7 +44,9 @@ import numpy as np
 from solver import parse_grid, solve_policy
 
 ACTION_KEYS = ("up", "right", "down", "left")
+ORIENTED_KEYS = ("forward", "turn_left", "turn_right")
 ORDER_NAMES = {"u": "up", "r": "right", "d": "down", "l": "left"}
+ORIENTED_ORDER_NAMES = {"f": "forward", "l": "turn_left", "r": "turn_right"}
 OBSERVERS = ("model", "biased", "random", "softmax")
 RETRIES = 8
 
@@ -73,8 +79,16 @@ class SimulationReport:
         }
 
 
+@dataclass(frozen=True)
+class _Model:
+    """The observer's view of one trial's grid: mdp_s's argmax sets and the task's Q, by state."""
+
+    psi: dict[str, list[str]]
+    q: dict[str, dict[str, float]]
+
+
 class Observer:
-    """Predicts the robot's next move from the layout and the robot's cell."""
+    """Predicts the robot's next move from the trial (layout, kind) and the robot's state."""
 
     def __init__(
         self, kind: str, rng: np.random.Generator, order: str = "urdl", tau: float = 0.1
@@ -87,51 +101,49 @@ class Observer:
         self.rng = rng
         self.order = [ORDER_NAMES[c] for c in order]
         self.tau = tau
-        self._psi: dict[str, dict[str, list[str]] | None] = {}
-        self._q: dict[str, dict[str, dict[str, float]] | None] = {}
+        self._models: dict[tuple[str, ...], _Model | None] = {}
 
-    def psi(self, layout: list[str]) -> dict[str, list[str]] | None:
-        key = "\n".join(layout)
-        if key not in self._psi:
+    def model(self, trial: dict[str, Any]) -> _Model | None:
+        """The solved grid of a trial (cached per layout, kind and start state)."""
+        grid_kind = trial.get("kind", "maze")
+        layout = "\n".join(trial["layout"])
+        start = trial["states"][0] if trial.get("states") else trial["cells"][0]
+        key = (layout, grid_kind, start)
+        if key not in self._models:
             try:
-                grid = parse_grid(key, kind="maze")
-                self._psi[key] = solve_policy(grid, "mdp_s").observer_psi
+                heading = start.split(":")[1] if grid_kind == "oriented" else None
+                grid = parse_grid(
+                    layout, kind=grid_kind, start=trial["cells"][0], start_heading=heading
+                )
+                sol = solve_policy(grid, "mdp_s")
+                self._models[key] = _Model(sol.observer_psi, sol.task_q)
             except Exception:  # noqa: BLE001 - a layout the solver refuses: fall back to random
-                self._psi[key] = None
-        return self._psi[key]
+                self._models[key] = None
+        return self._models[key]
 
-    def q(self, layout: list[str]) -> dict[str, dict[str, float]] | None:
-        key = "\n".join(layout)
-        if key not in self._q:
-            try:
-                self._q[key] = solve_policy(parse_grid(key, kind="maze"), "mdp_s").task_q
-            except Exception:  # noqa: BLE001 - a layout the solver refuses: fall back to random
-                self._q[key] = None
-        return self._q[key]
-
-    def softmax(self, layout: list[str], cell: str) -> str:
-        """A key drawn from the softmax of the task MDP's Q at the robot's cell."""
-        q = (self.q(layout) or {}).get(cell)
-        if not q:
-            return ACTION_KEYS[int(self.rng.integers(4))]
-        values = np.array([q[a] for a in ACTION_KEYS]) / self.tau
-        p = np.exp(values - values.max())
-        return ACTION_KEYS[int(self.rng.choice(len(p), p=p / p.sum()))]
-
-    def predict(self, layout: list[str], cell: str) -> str:
+    def predict(self, trial: dict[str, Any], at: str) -> str:
+        """The key pressed in `trial` (one entry of GET /api/session `trials`) with the robot at
+        `at`: its state key where the trial has states (tank, heading), else its cell."""
+        oriented = trial.get("kind") == "oriented"
+        keys = ORIENTED_KEYS if oriented else ACTION_KEYS
         if self.kind == "random":
-            return ACTION_KEYS[int(self.rng.integers(4))]
+            return keys[int(self.rng.integers(len(keys)))]
+        model = self.model(trial)
         if self.kind == "softmax":
-            return self.softmax(layout, cell)
-        psi = self.psi(layout)
-        options = (psi or {}).get(cell) or list(ACTION_KEYS)
+            q = model.q.get(at) if model else None
+            return self._softmax(q) if q else keys[int(self.rng.integers(len(keys)))]
+        options = ((model.psi if model else {}).get(at)) or list(keys)
         if self.kind == "biased":
-            return (
-                next(a for a in self.order if a in options)
-                if set(options) & set(self.order)
-                else options[0]
-            )
+            order = [ORIENTED_ORDER_NAMES[c] for c in "flr"] if oriented else self.order
+            return next((a for a in order if a in options), options[0])
         return options[int(self.rng.integers(len(options)))]
+
+    def _softmax(self, q: dict[str, float]) -> str:
+        """A key drawn from the softmax of the task MDP's Q at the robot's state."""
+        names = [a for a in (*ACTION_KEYS, *ORIENTED_KEYS) if a in q]  # the model's order
+        values = np.array([q[a] for a in names]) / self.tau
+        p = np.exp(values - values.max())
+        return names[int(self.rng.choice(len(p), p=p / p.sum()))]
 
 
 def response_time(
@@ -189,6 +201,11 @@ async def run_participant(
         time_origin = time.time() * 1000.0
         clock = 1000.0  # performance.now() of the simulated page
         done_q = set(state.get("questionnaires_done", []))
+        items = [i["name"] for i in state.get("protocol", {}).get("items", [])] or [
+            "anticipation",
+            "logic",
+            "surprise",
+        ]
         trials = state["trials"]
         block_errors: dict[int, list[int]] = {}
         block_color: dict[int, str] = {}
@@ -199,11 +216,14 @@ async def run_participant(
             # The robot's moves arrive one at a time, in each prediction's acknowledgement
             # (study.reveal = "after_prediction"); the state holds cells[0..k] only.
             cells = list(trial["cells"])
+            # The state keys (firefighter tank, oriented heading) arrive the same way.
+            states = list(trial["states"]) if trial.get("states") is not None else None
             n_steps = int(trial.get("steps", len(trial.get("actions", []))))
             for step in range(n_steps):
                 if step in answered:
                     continue
-                key = observer.predict(trial["layout"], cells[step])
+                at = states[step] if states is not None else cells[step]
+                key = observer.predict(trial, at)
                 rt = response_time(rng)
                 clock += delay
                 onset = clock
@@ -225,6 +245,8 @@ async def run_participant(
                 )
                 if len(cells) == step + 1:
                     cells.append(ack["next_cell"])
+                if states is not None and len(states) == step + 1:
+                    states.append(ack["next_state"])
                 result.predictions += 1
                 wrong = int(key != ack["robot_action"])
                 result.errors += wrong
@@ -246,18 +268,20 @@ async def run_participant(
             if block >= 1 and last_of_block and block not in done_q:
                 errs = block_errors.get(block, [0])
                 ease = int(np.clip(round(7 - 12 * (sum(errs) / max(1, len(errs)))), 1, 7))
-                body = {
-                    "client_id": str(uuid.uuid4()),
-                    "block": block,
-                    "anticipation": ease,
-                    "logic": int(rng.integers(1, 8)),
-                    "surprise": int(np.clip(8 - ease, 1, 7)),
-                }
+                body = {"client_id": str(uuid.uuid4()), "block": block}
+                for item in items:  # the study's own items; the paper's three as always
+                    if item == "anticipation":
+                        body[item] = ease
+                    elif item == "surprise":
+                        body[item] = int(np.clip(8 - ease, 1, 7))
+                    else:
+                        body[item] = int(rng.integers(1, 8))
                 _check(
                     await _request(client, "POST", "/api/questionnaire", json=body), "questionnaire"
                 )
         if not state.get("final_done"):
-            colors = [block_color[b] for b in sorted(block_color) if b >= 1]
+            # each robot once (a between-subject session shows one robot in every block)
+            colors = list(dict.fromkeys(block_color[b] for b in sorted(block_color) if b >= 1))
             by_ease = sorted(
                 colors,
                 key=lambda c: (

@@ -21,7 +21,6 @@ from server.admin.auth import AdminDep
 from server.analysis import outputs
 from server.analysis.heatmaps import KINDS
 from server.analysis.labels import condition_labels
-from server.analysis.paper import RANK_LABELS
 from server.analysis.result_tables import section_tables
 from server.deps import ReadDbDep, RuntimeDep, ServicesDep
 
@@ -55,7 +54,9 @@ def page_context(result: dict[str, Any]) -> dict[str, Any]:
     figures = {n: Markup(svg) for n in inline if (svg := outputs.figure_svg(result, n))}
     names = set(outputs.figure_names(result))
     mazes = list(dict.fromkeys(str(h["maze"]) for h in result["heatmaps"]))
-    letter = {v: labels.get(k, k) for k, v in RANK_LABELS.items()}
+    # The rankings' letters (A, B, C… in the config's condition order) shown as labels.
+    letters = result["rankings"]["anticipation"].get("letters", {})
+    letter = {v: labels.get(k, k) for k, v in letters.items()}
     sections = section_tables(result, labels)
     return {
         "labels": labels,
@@ -66,13 +67,22 @@ def page_context(result: dict[str, Any]) -> dict[str, Any]:
         "kinds": [(k, name) for k, (_, name) in KINDS.items()],
         "heatmap_name": outputs.heatmap_name,
         "participants_of": {
-            (h["maze"], h["policy"]): h["participants"] for h in result["heatmaps"]
+            (h["maze"], h["policy"], h.get("tank") or ""): h["participants"]
+            for h in result["heatmaps"]
+        },
+        # a firefighter grid's heatmaps come per tank state; a maze has one ("")
+        "tanks": {
+            m: list(
+                dict.fromkeys(h.get("tank") or "" for h in result["heatmaps"] if h["maze"] == m)
+            )
+            for m in mazes
         },
         "sections": sections,
         "section_columns": {
             name: list(dict.fromkeys(k for r in rows for k in r)) for name, rows in sections.items()
         },
         "rank_letter": letter,
+        "rank_letters": list(letters.values()),
     }
 
 

@@ -9,6 +9,7 @@ binary noise such as 275.3799999999535).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from typing import Any
 
@@ -89,6 +90,7 @@ def iter_predictions(
         Prediction.early_presses,
         Prediction.received_at,
         Prediction.client_id,
+        Prediction.state,
         Trial.phase,
         Trial.block,
         Trial.policy,
@@ -134,6 +136,7 @@ def iter_predictions(
             "received_at": as_utc(r.received_at),
             "first_step": r.step == 0,
             "client_id": r.client_id,
+            "state": r.state,
         }
 
 
@@ -174,6 +177,7 @@ def iter_trajectories(
             "cells": ">".join(t.cells),
             "actions": ">".join(t.actions),
             "created_at": as_utc(t.created_at),
+            "states": ">".join(t.states) if t.states is not None else None,
         }
 
 
@@ -206,7 +210,16 @@ def iter_questionnaires(
             "logic": r.logic,
             "surprise": r.surprise,
             "received_at": as_utc(r.received_at),
+            "answers": json.dumps(questionnaire_answers(r), separators=(",", ":")),
         }
+
+
+def questionnaire_answers(r: QuestionnaireResponse) -> dict[str, int | None]:
+    """Every item of a stored questionnaire, in the config's order; a row stored before items
+    were the study's has the paper's three only."""
+    if r.answers is not None:
+        return dict(r.answers)
+    return {"anticipation": r.anticipation, "logic": r.logic, "surprise": r.surprise}
 
 
 def color_policy_map(assignment: Assignment | None) -> dict[str, str]:
@@ -293,6 +306,7 @@ def iter_sessions(
             "n_predictions": int(counts.get(s.id, 0)),
             "blur_count": int(blurs.get(s.id, 0)),
             "user_agent": s.user_agent,
+            "latin_row": a.latin_row if a else None,
         }
 
 

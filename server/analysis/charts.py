@@ -19,6 +19,7 @@ from markupsafe import Markup
 from server.analysis.labels import DEFAULT_LABELS, fill_of, label_of
 
 FONT = 'font-family="sans-serif"'
+PAPER_ITEMS = ("anticipation", "logic", "surprise")
 
 
 def nice_ticks(top: float, count: int = 5) -> list[float]:
@@ -108,12 +109,15 @@ def _bar(
 
 def questionnaire_chart(
     summary: Sequence[Mapping[str, Any]],
-    items: Sequence[str] = ("anticipation", "logic", "surprise"),
+    items: Sequence[str] | None = None,
     policies: Sequence[str] | None = None,
     labels: Mapping[str, str] | None = None,
 ) -> Markup:
-    """Grouped bars: one group per item, one bar per condition, error bars of ± 1 SE."""
+    """Grouped bars: one group per item, one bar per condition, error bars of ± 1 SE. Items and
+    conditions default to the summary's, in order (the study's own questionnaire items)."""
     labels = dict(labels or {})
+    items = list(items) if items else list(dict.fromkeys(str(r["item"]) for r in summary))
+    items = items or list(PAPER_ITEMS)  # no answers yet and no items given: the paper's
     if policies is None:
         policies = list(labels) or list(dict.fromkeys(str(r["policy"]) for r in summary))
         policies = policies or list(DEFAULT_LABELS)

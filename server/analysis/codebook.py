@@ -28,6 +28,10 @@ _EXCLUDED_BY: Column = (
     "(docs/analysis.md, Exclusion rules)",
 )
 _MS3 = "ms, rounded to 0.001 ms (the clock's resolution)"
+_STATE = (
+    "the robot's state when asked, where the task has more than the cell: C3:full / C3:empty"
+    " (firefighter tank), C3:N / C3:E / C3:S / C3:W (oriented heading); empty for mazes"
+)
 
 CODEBOOK: dict[str, dict[str, Column]] = {
     "predictions": {
@@ -38,7 +42,12 @@ CODEBOOK: dict[str, dict[str, Column]] = {
         "excluded_by": _EXCLUDED_BY,
         "phase": ("string", "", "practice | test"),
         "block": ("integer", "", "0 = practice, then 1..n in presentation order"),
-        "policy": ("string", "", "robot policy of the block: mdp_s | mdp_b | pred_action | random"),
+        "policy": (
+            "string",
+            "",
+            "condition of the block ([study] conditions; the paper's: mdp_s | mdp_b |"
+            " pred_action; practice: random)",
+        ),
         "bias_order": (
             "string",
             "",
@@ -53,8 +62,18 @@ CODEBOOK: dict[str, dict[str, Column]] = {
             "",
             "robot's cell when the prediction was asked (paper name, row 0 at bottom)",
         ),
-        "robot_action": ("string", "", "the robot's next move: up | down | left | right"),
-        "predicted_action": ("string", "", "the participant's arrow key"),
+        "robot_action": (
+            "string",
+            "",
+            "the robot's next move: up | down | left | right; oriented robot: forward |"
+            " turn_left | turn_right",
+        ),
+        "predicted_action": (
+            "string",
+            "",
+            "the participant's arrow key, as the move it stands for (oriented robot: up ="
+            " forward, left = turn_left, right = turn_right)",
+        ),
         "correct": ("boolean", "", "predicted_action == robot_action"),
         "rt_ms": ("number", _MS3, "response time: key_ts - onset_ts"),
         "onset_ts": (
@@ -76,6 +95,7 @@ CODEBOOK: dict[str, dict[str, Column]] = {
         "received_at": ("datetime", "UTC ISO 8601", "server receipt time"),
         "first_step": ("boolean", "", "step == 0 (excluded from the paper's analysis)"),
         "client_id": ("string", "", "client UUID of the response (idempotency key)"),
+        "state": ("string", "", _STATE),
     },
     "trajectories": {
         **_STUDY,
@@ -91,6 +111,12 @@ CODEBOOK: dict[str, dict[str, Column]] = {
         "cells": ("string", "", "the robot's cells from the start to the end, '>'-separated"),
         "actions": ("string", "", "the robot's move at each step, '>'-separated"),
         "created_at": ("datetime", "UTC ISO 8601", "sampled and stored at the session's entry"),
+        "states": (
+            "string",
+            "",
+            "the robot's state at each cell, '>'-separated, where the task has more than the"
+            " cell (tank, heading; see predictions.state); empty for mazes",
+        ),
     },
     "questionnaires": {
         "participant_id": ("string", "", "external participant id"),
@@ -103,6 +129,13 @@ CODEBOOK: dict[str, dict[str, Column]] = {
         "logic": ("integer", "Likert 1-7", "its decisions seemed generally logical"),
         "surprise": ("integer", "Likert 1-7", "some of its decisions surprised me"),
         "received_at": ("datetime", "UTC ISO 8601", "server receipt time"),
+        "answers": (
+            "string",
+            "Likert 1-7",
+            "every item of the study's questionnaire ([study.questionnaire] items) as a JSON"
+            ' object in the config\'s order, e.g. {"anticipation":5,"logic":6,"surprise":2}; the'
+            " paper's three items also fill their own columns (empty where not asked)",
+        ),
     },
     "final": {
         "participant_id": ("string", "", "external participant id"),
@@ -139,8 +172,8 @@ CODEBOOK: dict[str, dict[str, Column]] = {
         "pilot": _PILOT,
         "excluded": _EXCLUDED,
         "excluded_by": _EXCLUDED_BY,
-        "order_index": ("integer", "", "index of the balanced policy order"),
-        "policy_order": ("string", "", "block policies in order, '>'-separated"),
+        "order_index": ("integer", "", "index of the design's arm (the balanced policy order)"),
+        "policy_order": ("string", "", "block conditions in order, '>'-separated"),
         "robot_colors": ("string", "", "block robot colors in order, '>'-separated"),
         "seed": ("integer", "", "RNG seed of the assignment"),
         "started_at": ("datetime", "UTC ISO 8601", "session creation"),
@@ -152,6 +185,12 @@ CODEBOOK: dict[str, dict[str, Column]] = {
         "n_predictions": ("integer", "count", "stored predictions (practice included)"),
         "blur_count": ("integer", "count", "blur + visibility_hidden page events"),
         "user_agent": ("string", "", "browser user agent"),
+        "latin_row": (
+            "integer",
+            "",
+            'maze_order = "latin": the session\'s row of the balanced Latin square (block b uses'
+            " row + b - 1); empty otherwise",
+        ),
     },
     "events": {
         **_STUDY,

@@ -1,9 +1,9 @@
 """One name and one neutral style per condition, for every table and figure of the analysis.
 
 A condition's name is its key in the data (`mdp_s`, `mdp_b`, `pred_action`, or a configured
-condition); its label is what a reader sees: the study config's label when the analysis carries
-one (`conditions` or `statistics.conditions`: `[{"name", "label"}]`), else the paper's
-MDP-s / MDP-b / pOAMDP. Condition colours are greys, never the robots' colours: those are
+condition); its label is what a reader sees: the study config's label when the analysis
+carries one (`design.conditions`, `conditions` or `statistics.conditions`: `[{"name",
+"label"}]`), else the paper's MDP-s / MDP-b / pOAMDP. Condition colours are greys, never the robots' colours: those are
 shuffled per participant, so a robot colour says nothing about a condition.
 """
 
@@ -24,7 +24,12 @@ MARKERS: tuple[str, ...] = ("circle", "square", "triangle", "diamond", "cross")
 def condition_labels(result: Mapping[str, Any]) -> dict[str, str]:
     """name -> label for the conditions of an analysis, in their order of appearance."""
     given: dict[str, str] = {}
-    for source in (result.get("conditions"), (result.get("statistics") or {}).get("conditions")):
+    sources = (
+        (result.get("design") or {}).get("conditions"),
+        result.get("conditions"),
+        (result.get("statistics") or {}).get("conditions"),
+    )
+    for source in sources:
         if isinstance(source, Sequence) and not isinstance(source, str):
             for c in source:
                 if isinstance(c, Mapping) and c.get("name"):

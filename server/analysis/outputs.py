@@ -46,7 +46,13 @@ def tables(result: Mapping[str, Any]) -> dict[str, Rows]:
         ],
         "questionnaire": labelled(result["questionnaire"]),
         "heatmap_cells": labelled(
-            {"maze": hm["maze"], "policy": hm["policy"], "cell": name, **cell}
+            {
+                "maze": hm["maze"],
+                "policy": hm["policy"],
+                **({"tank": hm["tank"]} if hm.get("tank") else {}),  # firefighter grids only
+                "cell": name,
+                **cell,
+            }
             for hm in result["heatmaps"]
             for name, cell in hm["cells"].items()
         ),
@@ -78,7 +84,9 @@ CHARTS = ("errors_per_maze", "rt_per_maze", "questionnaire", "observer_models")
 
 def figure_names(result: Mapping[str, Any]) -> list[str]:
     names = [
-        heatmap_name(hm["maze"], hm["policy"], kind) for hm in result["heatmaps"] for kind in KINDS
+        heatmap_name(hm["maze"], hm["policy"], kind, hm.get("tank") or "")
+        for hm in result["heatmaps"]
+        for kind in KINDS
     ]
     return names + list(CHARTS)
 
@@ -90,8 +98,9 @@ def figure_svg(result: Mapping[str, Any], name: str) -> str | None:
         layouts = result.get("layouts", {})
         for hm in result["heatmaps"]:
             for kind in KINDS:
-                if heatmap_name(hm["maze"], hm["policy"], kind) == name:
-                    label = label_of(labels, str(hm["policy"]))
+                tank = hm.get("tank") or ""
+                if heatmap_name(hm["maze"], hm["policy"], kind, tank) == name:
+                    label = label_of(labels, str(hm["policy"])) + (f", tank {tank}" if tank else "")
                     title = heatmap_title(str(hm["maze"]), label, kind)
                     rows = layouts.get(hm["maze"], [])
                     return str(render_heatmap(rows, hm, kind, title=title))
@@ -101,15 +110,17 @@ def figure_svg(result: Mapping[str, Any], name: str) -> str | None:
     if name == "rt_per_maze":
         return str(maze_chart(result["table1"], "rt_ms", labels))
     if name == "questionnaire":
-        return str(questionnaire_chart(result["questionnaire"], labels=labels))
+        items = (result.get("design") or {}).get("items")
+        return str(questionnaire_chart(result["questionnaire"], items=items, labels=labels))
     observers = result.get("observer_models")
     if name == "observer_models" and isinstance(observers, Mapping):
         return observer_models_svg(observers) if observers.get("participants") else None
     return None
 
 
-def heatmap_name(maze: str, policy: str, kind: str) -> str:
-    return f"heatmap_{maze}_{policy}_{kind}"
+def heatmap_name(maze: str, policy: str, kind: str, tank: str = "") -> str:
+    """A heatmap's file name; a firefighter grid has one per tank state."""
+    return f"heatmap_{maze}_{policy}{'_' + tank if tank else ''}_{kind}"
 
 
 def demographics_rows(summary: Mapping[str, Any]) -> Rows:

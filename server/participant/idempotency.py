@@ -27,22 +27,27 @@ def payload_hash(payload: dict[str, Any]) -> str:
 class Ack:
     """The 200 answer to a stored response: the same bytes for the first send and every retry.
     A prediction's also reveals the robot's move at that step and the cell it leads to, both
-    rebuilt from the stored trajectory (so a retry after a restart gets the same bytes)."""
+    rebuilt from the stored trajectory (so a retry after a restart gets the same bytes); on a
+    trial with state keys (firefighter tank, oriented heading) also the state after the move,
+    "next_state", which a maze's acknowledgement never has (docs/api.md "Reveal")."""
 
     client_id: str
     received_at: str
     robot_action: str | None = None
     next_cell: str | None = None
+    next_state: str | None = None
 
     def as_dict(self) -> dict[str, str]:
         out = {"client_id": self.client_id, "received_at": self.received_at}
         if self.robot_action is not None and self.next_cell is not None:
             out["robot_action"] = self.robot_action
             out["next_cell"] = self.next_cell
+            if self.next_state is not None:
+                out["next_state"] = self.next_state
         return out
 
-    def revealing(self, robot_action: str, next_cell: str) -> Ack:
-        return Ack(self.client_id, self.received_at, robot_action, next_cell)
+    def revealing(self, robot_action: str, next_cell: str, next_state: str | None = None) -> Ack:
+        return Ack(self.client_id, self.received_at, robot_action, next_cell, next_state)
 
 
 def stored_verdict(

@@ -90,6 +90,7 @@ _SELECT_HOT_SESSION = (
 _PREDICTION_VALUES = (
     "client_id", "trajectory_id", "step", "cell", "predicted_action", "robot_action", "correct",
     "rt_ms", "onset_ts", "key_ts", "time_origin", "early_presses", "payload_hash", "received_at",
+    "state",
 )  # fmt: skip
 
 
@@ -163,7 +164,9 @@ def _hot_target(
     """The maze's target, after caching every maze of the session (one query, not one per maze)."""
     t = _trials.c
     rows = conn.execute(
-        select(t.id, t.block, t.maze_position, t.cells, t.actions).where(t.session_id == sess.id)
+        select(t.id, t.block, t.maze_position, t.cells, t.actions, t.states).where(
+            t.session_id == sess.id
+        )
     ).all()
     cache.remember(token_hash, sess.id, sess.public_id, rows)
     target = cache.target(token_hash, body.block, body.maze_position)
@@ -225,10 +228,14 @@ class PredictionOp:
         return f"block={b.block} maze_position={b.maze_position} step={b.step}"
 
     def ack(self, traj: CachedTrajectory, received_at: str) -> Ack:
-        """The acknowledgement, with the move it reveals: from the trajectory, so it is the same
-        for the first answer and every retry (a stored row's received_at is the stored one)."""
+        """The acknowledgement, with the move it reveals (and, where the trial has state keys, the
+        state it leads to): from the trajectory, so it is the same for the first answer and every
+        retry (a stored row's received_at is the stored one)."""
         step = self.body.step
-        return Ack(self.client_id, received_at, traj.actions[step], traj.cells[step + 1])
+        next_state = traj.states[step + 1] if traj.states is not None else None
+        return Ack(
+            self.client_id, received_at, traj.actions[step], traj.cells[step + 1], next_state
+        )
 
     def target(self) -> HotTarget | None:
         return self.cache.target(self.token_hash, self.body.block, self.body.maze_position)
@@ -255,6 +262,7 @@ class PredictionOp:
             early_presses=body.early_presses,
             payload_hash=self.payload_hash,
             received_at=now,
+            state=traj.states[body.step] if traj.states is not None else None,
         )
 
     @staticmethod
@@ -266,7 +274,11 @@ class PredictionOp:
         ready: list[tuple[int, HotTarget]] = []
         for i, op in enumerate(ops):
             target = op.target()
-            if target is not None and op.body.step < len(target.trajectory.actions):
+            if (
+                target is not None
+                and op.body.step < len(target.trajectory.actions)
+                and op.body.key in op.runtime.action_names
+            ):
                 ready.append((i, target))
         rows = [ops[i].row(target, now) for i, target in ready]
         stored = hot.insert_prediction.inserted_each(dbapi.cursor(conn), rows)
@@ -296,6 +308,9 @@ class PredictionOp:
             raise FieldError(
                 "step", f"step {body.step} is outside this trajectory (steps 0..{n_steps - 1})"
             )
+        if body.key not in self.runtime.action_names:
+            keys = ", ".join(sorted(self.runtime.action_names))
+            raise FieldError("key", f"{body.key!r} is not a move of this study's robot ({keys})")
         now = utcnow()
         result: Ack | RaiseAfterCommit | None
         if hot.insert_prediction.inserted_each(cur, [self.row(target, now)]) == [True]:

@@ -131,17 +131,26 @@ def entry_state(runtime: StudyRuntime, ticket: EntryTicket) -> dict[str, Any]:
 
 
 def revealed(
-    cells: list[str], actions: list[str], answered: list[int], upfront: bool
-) -> tuple[list[str], list[str]]:
-    """What a trial shows of its trajectory: with reveal "after_prediction", cells[0..k] and the
-    moves of steps 0..k-1 (k = the first unanswered step); "upfront": all of it."""
+    cells: list[str],
+    actions: list[str],
+    states: list[str] | None,
+    answered: list[int],
+    upfront: bool,
+) -> tuple[list[str], list[str], list[str] | None]:
+    """What a trial shows of its trajectory: with reveal "after_prediction", cells[0..k], the
+    state keys states[0..k] (firefighter tank, oriented heading: they tell a move as the cells
+    do) and the moves of steps 0..k-1 (k = the first unanswered step); "upfront": all of it."""
     if upfront:
-        return list(cells), list(actions)
+        return list(cells), list(actions), None if states is None else list(states)
     done = set(answered)
     k = 0
     while k < len(actions) and k in done:
         k += 1
-    return list(cells[: k + 1]), list(actions[:k])
+    return (
+        list(cells[: k + 1]),
+        list(actions[:k]),
+        None if states is None else list(states[: k + 1]),
+    )
 
 
 def session_state(
@@ -160,14 +169,14 @@ def session_state(
             sess.token_hash,
             sess.id,
             sess.public_id,
-            ((t.id, t.block, t.maze_position, t.cells, t.actions) for t in trajectories),
+            ((t.id, t.block, t.maze_position, t.cells, t.actions, t.states) for t in trajectories),
         )
     answered = _answered(db, sess)
     colors_used = sorted({t.robot_color for t in trajectories})
     trials = []
     for t in trajectories:
         steps = answered.get(t.id, [])
-        cells, actions = revealed(t.cells, t.actions, steps, upfront)
+        cells, actions, states = revealed(t.cells, t.actions, t.states, steps, upfront)
         trials.append(
             {
                 "phase": t.phase,
@@ -176,8 +185,11 @@ def session_state(
                 "maze": t.maze,
                 "robot_color": t.robot_color,
                 "layout": list(runtime.grids[t.maze].rows),
+                "kind": runtime.grids[t.maze].kind,  # maze | firefighter | oriented
                 "steps": len(t.actions),
                 "cells": cells,
+                # State keys (tank, heading) beside cells, cut like them; null for mazes.
+                "states": states,
                 "actions": actions,
                 "answered": steps,
             }

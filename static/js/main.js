@@ -203,10 +203,13 @@ function whereText(flow, step) {
 
 // The robot's move at `step` of `trial`: in the state (upfront, or already answered), else from
 // the acknowledgement of the prediction (this page's, or one still queued from before a reload).
+// A trial with states (firefighter, oriented) also gets the state key after the move.
 function revealer(protocol, trial) {
   return (step, clientId) => {
     if (protocol.reveal === "upfront" || step < trial.actions.length) {
-      return Promise.resolve({ robot_action: trial.actions[step], next_cell: trial.cells[step + 1] });
+      const move = { robot_action: trial.actions[step], next_cell: trial.cells[step + 1] };
+      if (trial.states) move.next_state = trial.states[step + 1];
+      return Promise.resolve(move);
     }
     let id = clientId;
     if (!id) {
@@ -320,9 +323,11 @@ async function runFlow(state) {
       outbox.enqueue("/api/questionnaire", { client_id: newClientId(), block: step.block, ...answers });
       step.done = true;
     } else if (step.kind === "final") {
+      // Each robot once: a between-subject session shows the same robot in every block.
+      const robots = [...new Set(flow.colors)];
       const answers = await finalScreen(app, {
         genders: protocol.genders,
-        colors: flow.colors,
+        colors: robots,
         markers: protocol.markers ?? {},
         introHtml: protocol.final_intro_html,
         ageMin: protocol.age_min,

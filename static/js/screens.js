@@ -237,8 +237,12 @@ export function finalScreen(root, { genders, colors, markers, introHtml, ageMin,
   form.appendChild(element("p", {}, [element("label", { text: "Gender ", attrs: { for: "gender" } }), gender]));
   form.appendChild(selfRow);
 
-  form.appendChild(rankingSelects("anticipation", colors, markers, rankAnticipationPrompt));
-  form.appendChild(rankingSelects("logic", colors, markers, rankLogicPrompt));
+  // With one robot there is nothing to rank: its one-item rankings are sent as they are.
+  const ranked = colors.length > 1;
+  if (ranked) {
+    form.appendChild(rankingSelects("anticipation", colors, markers, rankAnticipationPrompt));
+    form.appendChild(rankingSelects("logic", colors, markers, rankLogicPrompt));
+  }
   const comments = element("textarea", { attrs: { name: "comments", id: "comments", maxlength: "2000", rows: "3" } });
   form.appendChild(element("p", {}, [element("label", { text: "Comments (optional) ", attrs: { for: "comments" } }), comments]));
   const error = element("p", { className: "error", testid: "form-error", attrs: { role: "alert" } });
@@ -265,7 +269,7 @@ export function finalScreen(root, { genders, colors, markers, introHtml, ageMin,
         problems.push("a gender option");
         fields.push(gender);
       }
-      const rank = (kind) => colors.map((_, i) => form.querySelector(`select[name="rank_${kind}_${i + 1}"]`).value);
+      const rank = (kind) => (ranked ? colors.map((_, i) => form.querySelector(`select[name="rank_${kind}_${i + 1}"]`).value) : [...colors]);
       const rankAnticipation = rank("anticipation");
       const rankLogic = rank("logic");
       if (!isPermutation(rankAnticipation, colors)) {

@@ -2,7 +2,7 @@
 // data fields it produces, ends exactly once, and clears every timer and listener it set.
 
 import { drawMaze } from "./render.js";
-import { Responder } from "./input.js";
+import { Responder, keysFor } from "./input.js";
 
 export const mazeTrial = {
   name: "maze-prediction",
@@ -21,7 +21,7 @@ export const mazeTrial = {
     feedback: { type: "bool", default: false },
     feedback_ms: { type: "float", unit: "ms", default: 250 },
     on_response: { type: "function", description: "called with each prediction; returns its client_id" },
-    reveal: { type: "function", description: "(step, client_id) -> Promise of {robot_action, next_cell}" },
+    reveal: { type: "function", description: "(step, client_id) -> Promise of {robot_action, next_cell[, next_state]}" },
     on_early_press: { type: "function", description: "called with each early press" },
   },
   // One record per prediction, passed to on_response (and returned at the end, in order).
@@ -29,7 +29,7 @@ export const mazeTrial = {
     block: "int, 0 = practice",
     maze_position: "int, 0-based position in the block",
     step: "int, 0-based",
-    key: "up | down | left | right",
+    key: "up | down | left | right; oriented robot: forward | turn_left | turn_right",
     rt_ms: "float ms = key_ts - onset_ts",
     onset_ts: "float ms, rAF timestamp of the frame that painted the robot at cells[step]",
     key_ts: "float ms, keydown event.timeStamp",
@@ -41,7 +41,8 @@ export const mazeTrial = {
   // by the returned controller, or {completed: false, refused: true} if the server refused a
   // prediction for good (the caller rebuilds from the server's state). Never resolves twice.
   //
-  // The robot's next cell comes from reveal(): with study.reveal = "after_prediction" it is the
+  // The robot's next cell (and, for the firefighter and oriented robots, its next state key)
+  // comes from reveal(): with study.reveal = "after_prediction" it is the
   // acknowledgement of the stored prediction, so the move is shown once both the move delay has
   // passed and the acknowledgement has arrived; a late one shows a calm note after late_after_ms.
   run(root, params) {
@@ -59,7 +60,11 @@ export const mazeTrial = {
       block: trial.block,
       maze: trial.maze,
       mazePosition: trial.maze_position,
+      kind: trial.kind ?? "maze",
     });
+    // The state keys beside the cells (tank, heading), cut like the cells; null for mazes.
+    const states = trial.states ? [...trial.states] : null;
+    const stateAt = (atStep) => (states ? states[atStep] ?? null : null);
     const timers = new Set();
     const responses = [];
     let ended = false;
@@ -101,6 +106,7 @@ export const mazeTrial = {
         (move) => {
           cancel(lateTimer);
           if (cells.length <= atStep + 1) cells[atStep + 1] = move.next_cell;
+          if (states && states.length <= atStep + 1) states[atStep + 1] = move.next_state;
           return move;
         },
         (error) => {
@@ -113,7 +119,7 @@ export const mazeTrial = {
     const present = (atStep) => {
       view.setLate(false);
       responder.presentNextFrame(
-        () => view.showRobot(cells[atStep], atStep),
+        () => view.showRobot(cells[atStep], atStep, stateAt(atStep)),
         () => view.setAwaiting(true),
       );
     };
@@ -132,7 +138,7 @@ export const mazeTrial = {
             // The robot reaches its last cell (the goal); nothing is asked there.
             view.setLate(false);
             responder.drawNextFrame(() => {
-              view.showRobot(cells[steps], steps);
+              view.showRobot(cells[steps], steps, stateAt(steps));
               view.markDone();
             });
             later(() => end({ completed: true }), p.end_delay_ms);
@@ -143,6 +149,7 @@ export const mazeTrial = {
     };
 
     const responder = new Responder({
+      keys: keysFor(trial.kind),
       onResponse(response) {
         view.setAwaiting(false);
         const record = {
@@ -180,16 +187,17 @@ export const mazeTrial = {
 
     responder.attach();
     if (step >= steps) {
-      view.showRobot(cells[Math.min(steps, cells.length - 1)], steps);
+      const last = Math.min(steps, cells.length - 1);
+      view.showRobot(cells[last], steps, stateAt(last));
       later(() => end({ completed: true }), 0);
     } else if (cells[step] !== undefined) {
       // First position: drawn at once (not timed), then the onset frame for start_step.
-      view.showRobot(cells[step], step);
+      view.showRobot(cells[step], step, stateAt(step));
       present(step);
     } else {
       // Resumed after a reload with the previous step still in the outbox: its acknowledgement
       // brings the cell to ask from.
-      view.showRobot(cells[cells.length - 1], cells.length - 1);
+      view.showRobot(cells[cells.length - 1], cells.length - 1, stateAt(cells.length - 1));
       moveOf(step - 1, null).then(
         () => {
           if (!ended) present(step);
