@@ -159,7 +159,8 @@ QUESTIONNAIRE_BODY = {
 async def post_questionnaire(request: Request, services: ServicesDep) -> JSONResponse:
     """The Likert questionnaire after a block: one field per item of the study."""
     items = services.runtime.item_names
-    body = parse_json_body(questionnaire_model(items), await request.body())
+    raw = await request.body()
+    body = parse_json_body(questionnaire_model(items), raw, request.headers.get("content-type"))
     return _ack(
         await write(
             request, services, lambda db, s: writes.record_questionnaire(db, s, body, items)
