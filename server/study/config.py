@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import re
 import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
@@ -24,6 +24,8 @@ from pydantic import (
     model_validator,
 )
 
+from server.study.config_error import ConfigError
+from server.study.config_grids import read_conditions, read_grids, solver_call
 from server.study.design import Arm, design_arms
 from server.study.protocol import (
     DEFAULT_MARKERS,
@@ -42,16 +44,9 @@ from server.study.protocol import (
     contrast_ratio,
 )
 from solver import (
-    GRID_TABLES,
     POLICY_NAMES,
     Condition,
     Grid,
-    LayoutError,
-    SolverConfigError,
-    config_conditions,
-    config_grid,
-    config_orders,
-    parse_grid,
     solve_options,
 )
 from solver.conditions import DEFAULT_CONDITIONS
@@ -59,15 +54,6 @@ from solver.conditions import DEFAULT_CONDITIONS
 T = TypeVar("T")
 
 CONDITION_NAME_MAX = 30  # trajectories.policy and questionnaire_responses.policy are String(30)
-
-
-class ConfigError(Exception):
-    """An unusable study config: `file: [table] key: message`."""
-
-    def __init__(self, path: Path | str, key: str, message: str) -> None:
-        self.path, self.key, self.message = str(path), key, message
-        where = f" [{key}]" if key else ""
-        super().__init__(f"{path}:{where} {message}")
 
 
 class StudySection(_Strict):
@@ -384,52 +370,9 @@ def load_config(path: Path | str) -> LoadedConfig:
         if m:
             key, msg = f"{key}.{m.group(1)}" if key else m.group(1), m.group(2)
         raise ConfigError(path, key, f"{msg}{more}") from e
-    study = config.study
 
-    # Every grid of the file is parsed, used by a phase or not: a typo in a maze kept for a
-    # later version is found now, not when that version starts.
-    for table in GRID_TABLES:
-        section = data.get(table, {})
-        for name in list(section) if isinstance(section, dict) else []:
-            _solver_call(path, config_grid, data, name)
-
-    grids: dict[str, Grid] = {}
-    for name in study.test_mazes:
-        if not any(isinstance(data.get(t), dict) and name in data[t] for t in GRID_TABLES):
-            known = [n for t in GRID_TABLES for n in (data.get(t) or {})]
-            raise ConfigError(
-                path,
-                "study.test_mazes",
-                f"no [mazes.{name}], [firefighter.{name}] or [oriented.{name}] table (the file"
-                f" has {', '.join(known) or 'none'})",
-            )
-        grids[name] = _solver_call(path, config_grid, data, name)
-    kinds = sorted({g.kind for g in grids.values()})
-    if len(kinds) > 1:
-        raise ConfigError(
-            path,
-            "study.test_mazes",
-            f"every test maze is of one kind (one task per study), got {' and '.join(kinds)}"
-            f" grids: {', '.join(f'{n} ({g.kind})' for n, g in grids.items())}",
-        )
-    kind = kinds[0]
-    if study.practice.enabled:
-        grids[study.practice.maze] = _practice(path, data, config, kind)
-
-    conditions = _solver_call(path, config_conditions, data)
-    condition_orders: dict[str, tuple[str, ...]] = {}
-    for c in conditions:
-        if c.policy != "mdp_b":
-            continue
-        if c.name == "mdp_b" and kind != "oriented" and not config.mdp_b.get("orders"):
-            # The paper's orderings are not published: a study names its own (docs/solver.md).
-            raise ConfigError(
-                path, "mdp_b.orders", "mdp_b is a block policy but no orderings are given"
-            )
-        keys = _solver_call(path, c.solver_keys, kind)
-        condition_orders[c.name] = tuple(k.split(":", 1)[1] for k in keys)
-    if config.mdp_b:
-        _solver_call(path, config_orders, data, kind)  # validated even when no condition uses it
+    grids, kind = read_grids(path, data, config.study.test_mazes, config.study.practice)
+    conditions, condition_orders = read_conditions(path, data, config.mdp_b, kind)
     bias_orders = tuple(dict.fromkeys(o for orders in condition_orders.values() for o in orders))
 
     return LoadedConfig(
@@ -439,62 +382,12 @@ def load_config(path: Path | str) -> LoadedConfig:
         config=config,
         grids=grids,
         bias_orders=bias_orders,
-        solve_options=_solver_call(path, solve_options, data, kind),
+        solve_options=solver_call(path, solve_options, data, kind),
         conditions=conditions,
         kind=kind,
         condition_orders=condition_orders,
         condition_tables=frozenset(data.get("conditions") or {}),
     )
-
-
-def _practice(path: Path, data: dict[str, Any], config: StudyConfig, kind: str) -> Grid:
-    """The practice maze: its own layout ([study.practice] layout/start, parsed as the study's
-    kind) or a grid table of that name; of the same kind as the test mazes (the same task)."""
-    p = config.study.practice
-    if p.maze in config.study.test_mazes:
-        raise ConfigError(path, "study.practice.maze", f"{p.maze} is also a test maze")
-    if p.layout is not None:
-        grid = _practice_grid(path, p.layout, p.start, p.maze, kind)
-    elif any(isinstance(data.get(t), dict) and p.maze in data[t] for t in GRID_TABLES):
-        grid = _solver_call(path, config_grid, data, p.maze)
-        if p.start is not None:  # the practice's own start overrides the table's
-            grid = _practice_grid(path, "\n".join(grid.rows), p.start, p.maze, grid.kind)
-    else:
-        raise ConfigError(
-            path, "study.practice", f"maze {p.maze} has no layout and no [mazes.{p.maze}]"
-        )
-    if grid.kind != kind:
-        raise ConfigError(
-            path,
-            "study.practice.maze",
-            f"{p.maze} is a {grid.kind} grid but the test mazes are {kind} grids (the practice"
-            " teaches the same task)",
-        )
-    return grid
-
-
-def _solver_call(path: Path, reader: Callable[..., T], *args: Any) -> T:
-    """A solver config reader, its SolverConfigError as this file's ConfigError: a flat table's
-    option joins the key ([solver.turbo]); a grid's error keeps its table ([mazes.M1]) and says
-    the line and cell as the layout parser does ("M1: line 2, cell F10: ...")."""
-    try:
-        return reader(*args)
-    except SolverConfigError as e:
-        if isinstance(e.__cause__, LayoutError):
-            raise ConfigError(path, e.key, str(e.__cause__)) from e
-        key, message = e.key, e.message
-        option, sep, rest = message.partition(": ")
-        if "." not in key and sep and re.fullmatch(r"[a-z_]+", option):
-            key, message = f"{key}.{option}", rest
-        raise ConfigError(path, key, message) from e
-
-
-def _practice_grid(path: Path, layout: str, start: str | None, name: str, kind: str) -> Grid:
-    """The practice maze's own layout ([study.practice] layout/start: not a solver table)."""
-    try:
-        return parse_grid(layout, kind=kind, start=start, name=name)
-    except (LayoutError, ValueError) as e:
-        raise ConfigError(path, "study.practice.layout", str(e)) from e
 
 
 __all__ = [
