@@ -24,6 +24,7 @@ from server import health, middleware
 from server.admin import api as admin_api
 from server.admin import auth
 from server.admin import pages as admin_pages
+from server.admin import studies as admin_studies
 from server.admin.throttle import make_throttles
 from server.db import engine as dbengine
 from server.db import faults
@@ -37,6 +38,7 @@ from server.participant.cache import HotPathCache
 from server.participant.entry_limit import EntryLimiter
 from server.participant.links import Links
 from server.settings import Settings
+from server.study import catalog
 from server.study.config import LoadedConfig, load_config
 from server.study.registry import record_study, solver_version
 from server.study.runtime import StudyRuntime, build_runtime, solve_all
@@ -65,7 +67,8 @@ def telemetry_off() -> dict[str, Any]:
 
 
 def startup(services: Services, loaded: LoadedConfig) -> StudyRuntime:
-    """Tables, every policy solved, the studies row, the admin credential; the frozen runtime."""
+    """Tables, every policy solved, the studies row and the registry's, the admin credential;
+    the frozen runtime."""
     dbengine.create_tables(services.engine)
     solutions = solve_all(loaded)
     with services.sessionmaker() as db:
@@ -76,6 +79,7 @@ def startup(services: Services, loaded: LoadedConfig) -> StudyRuntime:
             config_text=loaded.text,
             solver_version=solver_version(),
         )
+        catalog.register_file_study(db, loaded)
     runtime = build_runtime(loaded, solutions, study_id)
     auth.bootstrap_admin(services.sessionmaker, services.settings)
     log.info(
@@ -207,6 +211,7 @@ def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
     app.include_router(participant_routes.router)
     app.include_router(admin_pages.router)
     app.include_router(admin_api.router)
+    app.include_router(admin_studies.router)
     app.include_router(health.router)
     middleware.install(app, debug=settings.debug, trusted_proxies=settings.trusted_proxy_list)
     return app

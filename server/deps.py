@@ -24,6 +24,7 @@ from server.participant.cache import HotPathCache
 from server.participant.entry_limit import EntryLimiter
 from server.participant.links import Links
 from server.settings import Settings
+from server.study.catalog import StatusCache
 from server.study.runtime import StudyRuntime
 
 
@@ -44,6 +45,7 @@ class Services:
     links: Links  # the entry and pilot tokens (server/participant/links.py)
     entry_limiter: EntryLimiter
     analysis_cache: AnalysisCache = field(default_factory=AnalysisCache)
+    study_statuses: StatusCache = field(default_factory=StatusCache)  # registry status, ~1 s old
     _runtime: StudyRuntime | None = field(default=None, repr=False)
 
     @property

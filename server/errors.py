@@ -34,6 +34,12 @@ class Conflict(StoreError):
     status_code = 409
 
 
+class NotFound(StoreError):
+    """404: no such thing (a study slug, ...)."""
+
+    status_code = 404
+
+
 class Unauthorized(StoreError):
     status_code = 401
 

@@ -60,6 +60,34 @@ class Study(Base):
     participants: Mapped[list[Participant]] = relationship(back_populates="study")
 
 
+class StudyStatus(StrEnum):
+    """A registered study's status: draft -> open <-> paused -> closed (docs/studies.md)."""
+
+    DRAFT = "draft"
+    OPEN = "open"
+    PAUSED = "paused"
+    CLOSED = "closed"
+
+
+class StudyEntry(Base):
+    """A study of the server, by slug (its study.id): the config text in force, its status and
+    where it comes from (a file of APP_STUDY_CONFIG or the admin API); `studies` keeps every
+    content that collected data."""
+
+    __tablename__ = "study_registry"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    slug: Mapped[str] = mapped_column(String(100), unique=True)  # = study.id, e.g. "paper-v1"
+    status: Mapped[str] = mapped_column(String(10))  # StudyStatus
+    source: Mapped[str] = mapped_column(String(10))  # file | admin
+    config_text: Mapped[str] = mapped_column(Text)
+    content_hash: Mapped[str] = mapped_column(String(64))  # SHA-256 of config_text's UTF-8
+    version: Mapped[int] = mapped_column(Integer, default=1)  # +1 each time the text changes
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    created_by: Mapped[str] = mapped_column(String(100))  # "file:<path>" or the admin actor
+
+
 class Participant(Base):
     """A person, known by the external id of the entry URL (`participant` or `PROLIFIC_PID`)."""
 

@@ -23,7 +23,7 @@ from server.db.models import (
     SessionStatus,
     Trial,
 )
-from server.errors import Forbidden
+from server.errors import Conflict, Forbidden
 from server.participant.gates import check_writable
 from server.participant.links import EntryTicket
 from server.participant.sessions import session_by_token, touch
@@ -113,12 +113,18 @@ def resume(
 
 
 def consent_entry(
-    db: Session, runtime: StudyRuntime, ticket: EntryTicket, token: str, user_agent: str | None
+    db: Session,
+    runtime: StudyRuntime,
+    ticket: EntryTicket,
+    token: str,
+    user_agent: str | None,
+    refuse_new: str | None = None,
 ) -> dict[str, str]:
     """POST /api/consent with an entry token (run by the writer): the participant, the session
     (consented), its assignment and every trial, created together. `token` is derived from the
     ticket, so a retried or double-clicked consent finds the session it made and creates no
-    second one; an id that got a session meanwhile (another browser) resumes it."""
+    second one; an id that got a session meanwhile (another browser) resumes it. refuse_new: the
+    409 for a new session (the study is paused or closed); an existing one still resumes."""
     for attempt in range(2):
         sess = session_by_token(db, token)
         if sess is None:
@@ -136,6 +142,8 @@ def consent_entry(
             touch(sess)
             db.commit()
             return {"consented_at": iso(sess.consented_at)}
+        if refuse_new is not None:
+            raise Conflict(refuse_new)
         try:
             sess = _create_session(db, runtime, ticket, token, user_agent)
             db.commit()

@@ -12,6 +12,7 @@ from starlette.concurrency import run_in_threadpool
 
 from server.deps import ServicesDep
 from server.errors import FieldError, StoreError
+from server.participant import availability
 from server.participant.entry import EntryIds, has_session, resume
 from server.participant.links import ENTRY_COOKIE, ENTRY_MAX_AGE_S, LinkRefused
 from server.participant.routes import (
@@ -48,6 +49,20 @@ def _message_page(
     return HTMLResponse(
         body, status_code=status, headers={"Cache-Control": "no-store", **(headers or {})}
     )
+
+
+def _unavailable_page(message: str, redirect: str) -> HTMLResponse:
+    """The polite page of a paused or closed study (200: nothing is wrong with the visit), with
+    the study's unavailable_redirect as a link when it has one."""
+    link = ""
+    if redirect:
+        link = f'<p><a href="{html.escape(redirect)}">Continue</a></p>'
+    body = (
+        '<!doctype html><html lang="en"><head><meta charset="utf-8">'
+        '<link rel="icon" href="/favicon.ico"><title>Study</title>'
+        f"</head><body><main><p>{html.escape(message)}</p>{link}</main></body></html>"
+    )
+    return HTMLResponse(body, headers={"Cache-Control": "no-store"})
 
 
 def _entry_ids(request: Request, services: ServicesDep) -> EntryIds:
@@ -109,6 +124,9 @@ async def entry(request: Request, services: ServicesDep) -> Response:
         return _message_page(403, "This pilot link is not valid.")
     except StoreError as e:
         return _message_page(e.status_code if e.status_code != 422 else 400, e.message)
+    # A pilot link (the researcher's own run) passes; a participant with a session finishes.
+    if not resumed and not ids.pilot and (refusal := await availability.refusal(services)):
+        return _unavailable_page(refusal, runtime.config.study.unavailable_redirect)
     response = services.templates.TemplateResponse(
         request,
         "study.html",

@@ -19,7 +19,7 @@ from server.db.writer import session_op
 from server.deps import ReadDbDep, RuntimeDep, ServicesDep
 from server.errors import StoreError, TooManyRequests, Unauthorized
 from server.jsonbody import StrictJsonRoute
-from server.participant import state, writes
+from server.participant import availability, state, writes
 from server.participant.entry import consent_entry
 from server.participant.idempotency import Ack
 from server.participant.links import ENTRY_COOKIE
@@ -108,8 +108,10 @@ async def post_consent(body: ConsentIn, request: Request, services: ServicesDep)
     runtime, links = services.runtime, services.links
     token = links.session_token(ticket)
     user_agent = request.headers.get("user-agent")
+    # Paused or closed: 409 for a new session (a pilot's passes, an existing one resumes).
+    refuse_new = None if ticket.pilot else await availability.refusal(services)
     done = await submit_orm(
-        services, lambda db: consent_entry(db, runtime, ticket, token, user_agent)
+        services, lambda db: consent_entry(db, runtime, ticket, token, user_agent, refuse_new)
     )
     response = JSONResponse(done, headers=NO_STORE)
     response.set_cookie(

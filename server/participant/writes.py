@@ -17,7 +17,7 @@ from datetime import datetime
 from typing import Any
 
 from sqlalchemy import select
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlalchemy.orm import Session
 
 from server.clock import iso, utcnow
@@ -35,6 +35,7 @@ from server.participant.idempotency import Ack, payload_hash, stored_verdict
 from server.participant.schemas import EventIn, FinalIn, QuestionnaireIn
 from server.participant.sessions import touch
 from server.participant.state import missing_responses, n_blocks, redirect_url
+from server.study import catalog
 from server.study.runtime import StudyRuntime
 
 log = logging.getLogger(__name__)
@@ -291,8 +292,17 @@ def complete(db: Session, runtime: StudyRuntime, sess: ParticipantSession) -> di
         sess.completed_at = utcnow()
         sess.completion_code = fixed or secrets.token_hex(4).upper()
         log.info("session %s completed", sess.public_id)
+        just_completed = not sess.pilot
+    else:
+        just_completed = False
     touch(sess)
     db.commit()
+    if just_completed:  # once per session, after its commit: the cap may close the study
+        try:
+            catalog.close_if_full(db, runtime.config_id, runtime.config.study.max_participants)
+        except SQLAlchemyError:  # the completion stands; the next one checks the cap again
+            db.rollback()
+            log.exception("study %s: the participant cap could not be checked", runtime.config_id)
     return {
         "completion_code": sess.completion_code,
         "redirect_url": redirect_url(runtime, sess.completion_code),

@@ -170,7 +170,8 @@ class StudySection(_Strict):
     # completed ones ("completed"), or completed + in progress seen within abandon_after_minutes.
     order_balance: Literal["all", "completed", "completed_or_active"] = "completed_or_active"
     abandon_after_minutes: int = Field(60, ge=1, le=100_000)
-    # The recruitment target the dashboard shows progress against (completed sessions); unset: none.
+    # The recruitment target (completed, non-pilot sessions): the dashboard shows progress against
+    # it and reaching it closes the study (docs/studies.md); unset: none.
     max_participants: int | None = Field(None, ge=1, le=1_000_000)
     test_mazes: list[Name]
     fixed_positions: dict[str, int] = {}  # maze -> 1-based position in every block
@@ -205,6 +206,9 @@ class StudySection(_Strict):
     completion_redirect: Annotated[str, StringConstraints(max_length=500)] = (
         ""  # "{code}" filled in
     )
+    # Where the page for a paused or closed study links to (e.g. Prolific's "return" URL); unset:
+    # the page has no link (docs/studies.md).
+    unavailable_redirect: Annotated[str, StringConstraints(max_length=500)] = ""
     practice: Practice = Practice()
     texts: Texts
     questionnaire: Questionnaire
@@ -269,6 +273,10 @@ class StudySection(_Strict):
             ("https://", "http://")
         ):
             raise ValueError("completion_redirect: must be an http(s) URL template with {code}")
+        if self.unavailable_redirect and not self.unavailable_redirect.startswith(
+            ("https://", "http://")
+        ):
+            raise ValueError("unavailable_redirect: must be an http(s) URL")
         return self
 
     @property
@@ -366,6 +374,21 @@ def load_config(path: Path | str) -> LoadedConfig:
         raw = path.read_bytes()
     except OSError as e:
         raise ConfigError(path, "", f"cannot read the study config: {e.strerror}") from e
+    return parse_config(raw, path)
+
+
+def load_config_text(text: str, name: str) -> LoadedConfig:
+    """A config given as text (an admin-made study): validated exactly as a file, `name` standing
+    for the file in its errors; nothing is solved."""
+    try:
+        raw = text.encode("utf-8")
+    except UnicodeEncodeError as e:  # a lone surrogate ("\ud800" in JSON) is no UTF-8 text
+        raise ConfigError(name, "", f"character {e.start + 1}: not UTF-8 text") from e
+    return parse_config(raw, Path(name))
+
+
+def parse_config(raw: bytes, path: Path) -> LoadedConfig:
+    """The config of `raw` (the file's bytes), validated; `path` names it in errors."""
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as e:

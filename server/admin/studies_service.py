@@ -1,0 +1,162 @@
+"""The studies API's logic: a study's text validated by the loader the files use, drafts made and
+replaced, status changes, deletion (each audited), the list, one study, and its preview."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from pydantic import BaseModel, ConfigDict, Field
+from sqlalchemy.orm import Session
+from sqlalchemy.orm import sessionmaker as SessionMaker
+
+from server.admin import store
+from server.clock import iso
+from server.db.models import StudyEntry, StudyStatus
+from server.errors import Conflict, FieldError, NotFound
+from server.study import catalog
+from server.study.config import ConfigError, LoadedConfig, load_config_text
+from server.study.preview import preview
+
+# What stands for the file in the errors of a text sent to the API ("config_toml: [mazes.M1] ...").
+CONFIG_NAME = "config_toml"
+# A 200 x 200 maze is about 40 kB of layout; the whole request is bounded by the body limit too.
+MAX_CONFIG_CHARS = 2_000_000
+
+
+class StudyIn(BaseModel):
+    """A study's config text, in the format of study_configs/*.toml."""
+
+    model_config = ConfigDict(extra="forbid")
+    config_toml: Annotated[str, Field(min_length=1, max_length=MAX_CONFIG_CHARS)]
+
+
+def config_error_body(error: ConfigError) -> dict[str, Any]:
+    """The 422 body: the loader's message (`file: [table] key: message`) and its parts."""
+    return {
+        "message": str(error),
+        "errors": [{"file": error.path, "key": error.key, "message": error.message}],
+    }
+
+
+def _entry(db: Session, slug: str) -> StudyEntry:
+    entry = catalog.get_entry(db, slug[:100])
+    if entry is None:
+        raise NotFound(f"no study with id {slug[:100]!r}")
+    return entry
+
+
+def _loaded(entry: StudyEntry) -> LoadedConfig:
+    """A stored study's text, loaded as the files are (it was valid when it was stored)."""
+    return load_config_text(entry.config_text, f"{entry.slug}.toml")
+
+
+def _short(entry: StudyEntry) -> dict[str, Any]:
+    return {"slug": entry.slug, "status": entry.status, "version": entry.version}
+
+
+def summary(entry: StudyEntry, counts: dict[str, int]) -> dict[str, Any]:
+    return {
+        **_short(entry),
+        "source": entry.source,
+        "content_hash": entry.content_hash,
+        "created_at": iso(entry.created_at),
+        "updated_at": iso(entry.updated_at),
+        "created_by": entry.created_by,
+        "participants": counts,
+    }
+
+
+def list_studies(db: Session) -> dict[str, Any]:
+    """Every study, oldest first, with its participants (sessions) by status."""
+    counts = catalog.participant_counts(db)
+    return {
+        "studies": [
+            summary(e, counts.get(e.slug, catalog.empty_counts())) for e in catalog.entries(db)
+        ]
+    }
+
+
+def study_detail(db: Session, slug: str) -> dict[str, Any]:
+    """One study: its summary, whether it is frozen, its cap, and its config text."""
+    entry = _entry(db, slug)
+    counts = catalog.participant_counts(db).get(entry.slug, catalog.empty_counts())
+    cap = _loaded(entry).config.study.max_participants
+    return {
+        **summary(entry, counts),
+        "frozen": catalog.is_frozen(db, entry.slug),
+        "max_participants": cap,
+        "completed": catalog.completed_count(db, entry.slug),
+        "config_toml": entry.config_text,
+    }
+
+
+def create_study(db: Session, actor: str, body: StudyIn) -> dict[str, Any]:
+    """A new draft from valid text (ConfigError for invalid text, 409 for a known slug)."""
+    loaded = load_config_text(body.config_toml, CONFIG_NAME)
+    entry = catalog.add_draft(db, loaded, actor)
+    store.add_audit(
+        db, actor, "study_create", entry.slug, f"draft, sha256 {entry.content_hash[:12]}"
+    )
+    db.commit()
+    return _short(entry)
+
+
+def replace_study(db: Session, actor: str, slug: str, body: StudyIn) -> dict[str, Any]:
+    """A draft's text replaced by valid text with the same study.id; nothing changes otherwise."""
+    entry = _entry(db, slug)
+    catalog.check_editable(db, entry)
+    loaded = load_config_text(body.config_toml, CONFIG_NAME)
+    if loaded.config_id != entry.slug:
+        raise FieldError(
+            "config_toml",
+            f"study.id is {loaded.config_id!r}, this draft is {entry.slug!r}: a new id is a new "
+            "study (POST /api/admin/studies)",
+        )
+    before = entry.version
+    catalog.replace_text(db, entry, loaded)
+    if entry.version != before:
+        store.add_audit(
+            db, actor, "study_edit", entry.slug,
+            f"version {entry.version}, sha256 {entry.content_hash[:12]}",
+        )  # fmt: skip
+    db.commit()
+    return _short(entry)
+
+
+ACTIONS = {"open": StudyStatus.OPEN, "pause": StudyStatus.PAUSED, "close": StudyStatus.CLOSED}
+
+
+def change_status(
+    db: Session, actor: str, slug: str, action: str, statuses: catalog.StatusCache
+) -> dict[str, str]:
+    """open / pause / close (draft -> open <-> paused -> closed; 409 otherwise), audited. A study
+    whose cap is reached is not opened again."""
+    entry = _entry(db, slug)
+    new = ACTIONS[action]
+    if new == StudyStatus.OPEN:
+        cap = _loaded(entry).config.study.max_participants
+        if cap is not None and catalog.completed_count(db, entry.slug) >= cap:
+            raise Conflict(f"study {entry.slug!r} has reached study.max_participants = {cap}")
+    old = catalog.set_status(entry, new)
+    store.add_audit(db, actor, f"study_{action}", entry.slug, f"{old} -> {new}")
+    db.commit()
+    statuses.forget(entry.slug)
+    return {"status": entry.status}
+
+
+def delete_study(db: Session, actor: str, slug: str) -> dict[str, Any]:
+    """Deletes a draft without participants (409 otherwise), audited."""
+    entry = _entry(db, slug)
+    slug, version = entry.slug, entry.version
+    catalog.delete_draft(db, entry)
+    store.add_audit(db, actor, "study_delete", slug, f"draft version {version}")
+    db.commit()
+    return {"slug": slug, "deleted": True}
+
+
+def study_preview(sessionmaker: SessionMaker[Session], slug: str) -> dict[str, Any]:
+    """The solver's view of every maze x condition of the study (solved here, off the event
+    loop: the route is sync, so it runs in the threadpool)."""
+    with sessionmaker() as db:
+        loaded = _loaded(_entry(db, slug))
+    return preview(loaded)
