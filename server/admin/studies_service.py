@@ -12,7 +12,7 @@ from sqlalchemy.orm import sessionmaker as SessionMaker
 from server.admin import store
 from server.clock import iso
 from server.db.models import StudyEntry, StudyStatus
-from server.errors import Conflict, FieldError, NotFound
+from server.errors import FieldError, NotFound
 from server.study import catalog
 from server.study.config import ConfigError, LoadedConfig, load_config_text
 from server.study.preview import preview
@@ -129,14 +129,9 @@ ACTIONS = {"open": StudyStatus.OPEN, "pause": StudyStatus.PAUSED, "close": Study
 def change_status(
     db: Session, actor: str, slug: str, action: str, statuses: catalog.StatusCache
 ) -> dict[str, str]:
-    """open / pause / close (draft -> open <-> paused -> closed; 409 otherwise), audited. A study
-    whose cap is reached is not opened again."""
+    """open / pause / close (draft -> open <-> paused -> closed; 409 otherwise), audited."""
     entry = _entry(db, slug)
     new = ACTIONS[action]
-    if new == StudyStatus.OPEN:
-        cap = _loaded(entry).config.study.max_participants
-        if cap is not None and catalog.completed_count(db, entry.slug) >= cap:
-            raise Conflict(f"study {entry.slug!r} has reached study.max_participants = {cap}")
     old = catalog.set_status(entry, new)
     store.add_audit(db, actor, f"study_{action}", entry.slug, f"{old} -> {new}")
     db.commit()

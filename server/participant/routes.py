@@ -172,4 +172,5 @@ async def post_complete(body: CompleteIn, request: Request, services: ServicesDe
     """Finish: 409 listing what is missing, else the completion code and redirect URL."""
     runtime = services.runtime
     done = await write(request, services, lambda db, s: writes.complete(db, runtime, s))
+    services.study_statuses.forget(runtime.config_id)  # the cap may have closed the study
     return JSONResponse(done, headers=NO_STORE)
