@@ -64,7 +64,14 @@ def test_every_admin_route_refuses_anonymous_and_participant(
         "/api/admin/status.json",
         "/api/admin/export/predictions.csv",
         "/api/admin/export/bundle.zip",
+        "/api/admin/studies",
+        "/api/admin/studies/{slug}",
+        "/api/admin/studies/{slug}/preview.json",
+        "/api/admin/studies/{slug}/pause",
     } <= paths
+    assert {("PUT", "/api/admin/studies/{slug}"), ("DELETE", "/api/admin/studies/{slug}")} <= set(
+        routes
+    )
     assert PUBLIC_ROUTES <= set(routes), "the exempt login routes must exist"
     participant = new_client(admin_app)
     assert participant.get("/", params={"participant": "walker"}).status_code == 200
@@ -115,6 +122,8 @@ def test_bearer_token_reaches_every_get_route(client: TestClient, admin_app: Fas
     values = {
         "/api/admin/analysis/tables/{name}.csv": "table1",
         "/api/admin/analysis/figures/{name}.svg": "questionnaire",
+        "/api/admin/studies/{slug}": "short-v1",
+        "/api/admin/studies/{slug}/preview.json": "short-v1",
     }
     for method, path in admin_routes(admin_app):
         if method != "GET" or (method, path) in PUBLIC_ROUTES:
