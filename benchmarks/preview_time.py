@@ -1,0 +1,122 @@
+"""The studies API's preview (GET /api/admin/studies/{slug}/preview.json) of the paper's study:
+every maze x condition solved, side by side with what it is built on, the startup's solve_all.
+
+    .venv/bin/python benchmarks/preview_time.py              # medians of 5
+    .venv/bin/python benchmarks/preview_time.py --runs 9 --config study_configs/short.toml
+
+"warm": in one process whose solver kernels are compiled (numba's cache in .cache/ loaded) and
+which solved once before; every run solves again (the preview keeps no result). "cold": a new
+Python process each run, from the first import to the preview's dict: imports, the kernels read
+from numba's cache (scripts/warm_solver_cache.py fills it), the solve. The route row is the real
+app (create_app, its lifespan, SQLite) driven in-process with the admin token: the stored text
+read, validated, solved and sent as JSON. Medians of the runs; a shared 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from server.app import create_app  # noqa: E402
+from server.settings import ROOT, Settings  # noqa: E402
+from server.study.config import load_config  # noqa: E402
+from server.study.preview import preview  # noqa: E402
+from server.study.runtime import solve_all  # noqa: E402
+
+PAPER = ROOT / "study_configs" / "paper.toml"
+TOKEN = "benchmark-token-7f3a9c1e"
+
+COLD = """
+import sys, time
+t0 = time.perf_counter()
+sys.path.insert(0, {root!r})
+from server.study.config import load_config
+from server.study.{module} import {name}
+{name}(load_config({config!r}))
+print(time.perf_counter() - t0)
+"""
+
+
+def median_ms(fn: Callable[[], object], runs: int) -> float:
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times) * 1000
+
+
+def cold_ms(module: str, name: str, config: Path, runs: int) -> float:
+    code = COLD.format(root=str(ROOT), module=module, name=name, config=str(config))
+    times = []
+    for _ in range(runs):
+        out = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT
+        )
+        times.append(float(out.stdout.strip().splitlines()[-1]))
+    return statistics.median(times) * 1000
+
+
+def route_ms(config: Path, runs: int) -> tuple[float, int]:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from fastapi.testclient import TestClient
+    text = config.read_text(encoding="utf-8")
+    slug = load_config(config).config_id + "-preview"
+    text = text.replace(f'id = "{load_config(config).config_id}"', f'id = "{slug}"', 1)
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = Settings(
+            data_dir=Path(tmp),
+            database_url=f"sqlite:///{Path(tmp) / 'preview.sqlite3'}",
+            study_config=config,
+            admin_password="benchmark-password-1b2c",
+            admin_token=TOKEN,
+            debug=True,
+        )
+        headers = {"Authorization": f"Bearer {TOKEN}"}
+        with TestClient(create_app(settings)) as c:
+            r = c.post("/api/admin/studies", headers=headers, json={"config_toml": text})
+            assert r.status_code == 201, r.text
+            url = f"/api/admin/studies/{slug}/preview.json"
+
+            def get() -> int:
+                r = c.get(url, headers=headers)
+                assert r.status_code == 200, r.text
+                return len(r.content)
+
+            size = get()  # the first request of this app
+            return median_ms(get, runs), size
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--config", type=Path, default=PAPER)
+    ap.add_argument("--runs", type=int, default=5)
+    args = ap.parse_args()
+    loaded = load_config(args.config)
+    n = len(solve_all(loaded))  # compiles / loads the kernels: every later run is warm
+    print(f"{args.config.name}: {n} (maze, condition) pairs; medians of {args.runs} runs")
+    print(f"{'':34} {'warm ms':>9} {'cold ms':>9}")
+    base_warm = median_ms(lambda: solve_all(loaded), args.runs)
+    base_cold = cold_ms("runtime", "solve_all", args.config, args.runs)
+    print(f"{'solve_all (startup, the baseline)':34} {base_warm:9.0f} {base_cold:9.0f}", flush=True)
+    warm = median_ms(lambda: preview(loaded), args.runs)
+    cold = cold_ms("preview", "preview", args.config, args.runs)
+    print(f"{'preview() (the service)':34} {warm:9.0f} {cold:9.0f}", flush=True)
+    route, size = route_ms(args.config, args.runs)
+    print(f"{'GET preview.json (the route)':34} {route:9.0f} {'':>9}   {size / 1024:.0f} KiB")
+    print(f"ratio preview/solve_all warm: {warm / base_warm:.2f}; route/solve_all: "
+          f"{route / base_warm:.2f}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
