@@ -17,6 +17,8 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
 MAX_BODY_BYTES = 64 * 1024
+# Larger bodies by path prefix: a study's config text (a big maze is tens of kB of layout).
+LARGER_BODIES: tuple[tuple[str, int], ...] = (("/api/admin/studies", 4 * 1024 * 1024),)
 
 CONTENT_SECURITY_POLICY = "; ".join(
     [
@@ -104,15 +106,24 @@ class BodyLimitMiddleware:
     is swallowed and a 413 is sent instead, so the handler never sees a truncated body.
     """
 
-    def __init__(self, app: ASGIApp, *, max_bytes: int = MAX_BODY_BYTES) -> None:
+    def __init__(
+        self,
+        app: ASGIApp,
+        *,
+        max_bytes: int = MAX_BODY_BYTES,
+        larger: tuple[tuple[str, int], ...] = LARGER_BODIES,
+    ) -> None:
         self.app = app
         self.max_bytes = max_bytes
+        self.larger = larger
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        too_large_detail = f"request body larger than {self.max_bytes} bytes"
+        path = scope.get("path", "")
+        max_bytes = next((n for p, n in self.larger if path.startswith(p)), self.max_bytes)
+        too_large_detail = f"request body larger than {max_bytes} bytes"
         for name, value in scope.get("headers", []):
             if name == b"content-length":
                 try:
@@ -120,7 +131,7 @@ class BodyLimitMiddleware:
                 except ValueError:
                     await _send_status(send, 400, "invalid Content-Length")
                     return
-                if declared > self.max_bytes:
+                if declared > max_bytes:
                     await _send_status(send, 413, too_large_detail)
                     return
 
@@ -133,7 +144,7 @@ class BodyLimitMiddleware:
             message = await receive()
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
-                if received > self.max_bytes:
+                if received > max_bytes:
                     too_large = True
                     raise _BodyTooLarge
             return message

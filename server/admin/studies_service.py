@@ -19,8 +19,8 @@ from server.study.preview import preview
 
 # What stands for the file in the errors of a text sent to the API ("config_toml: [mazes.M1] ...").
 CONFIG_NAME = "config_toml"
-# A 200 x 200 maze is about 40 kB of layout; the whole request is bounded by the body limit too.
-MAX_CONFIG_CHARS = 2_000_000
+# A 200 x 200 maze is about 40 kB of layout.
+MAX_CONFIG_CHARS = 2_000_000  # within the 4 MiB body limit of these routes (middleware.py)
 
 
 class StudyIn(BaseModel):

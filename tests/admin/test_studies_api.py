@@ -333,3 +333,16 @@ def test_max_participants_closes_the_study(tmp_path: Path, database_url: str) ->
         # Closed is final: a new wave is a new study (duplicate as draft, a new study.id).
         r = admin.post("/api/admin/studies/short-cap-v1/open", headers=BEARER)
         assert r.status_code == 409
+
+
+def test_a_large_config_text_fits_and_a_huge_body_does_not(c: TestClient) -> None:
+    # Over the 64 KiB limit of every other route (a big maze's layout), within these routes' own.
+    padding = "\n".join(f"# {'x' * 70}" for _ in range(1500))
+    text = variant("short-big-v1") + padding
+    assert len(text.encode()) > 100_000
+    r = c.post("/api/admin/studies", headers=BEARER, json={"config_toml": text})
+    assert r.status_code == 201, r.text
+    assert detail(c, "short-big-v1")["config_toml"] == text
+    huge = {"config_toml": "#" * (4 * 1024 * 1024 + 1)}
+    assert c.post("/api/admin/studies", headers=BEARER, json=huge).status_code == 413
+    assert c.post("/api/consent", content=b"{" + b" " * 70_000 + b"}").status_code == 413
