@@ -391,6 +391,11 @@ async function enter(state) {
   }
   waitingScreen(app, { text: "One moment…" });
   const result = await postWithRetry("/api/consent", {});
+  if (result.status === 409 && typeof result.data?.detail === "string") {
+    // The study was paused or closed while this page was open: the server's polite text.
+    errorScreen(app, { text: result.data.detail });
+    return null;
+  }
   if (!result.ok) throw new Error(`consent refused (${result.status})`);
   return getJson("/api/session");
 }
