@@ -3,8 +3,9 @@
 A condition's name is its key in the data (`mdp_s`, `mdp_b`, `pred_action`, or a configured
 condition); its label is what a reader sees: the study config's label when the analysis
 carries one (`design.conditions`, `conditions` or `statistics.conditions`: `[{"name",
-"label"}]`), else the paper's MDP-s / MDP-b / pOAMDP. Condition colours are greys, never the robots' colours: those are
-shuffled per participant, so a robot colour says nothing about a condition.
+"label"}]`), else the paper's MDP-s / MDP-b / pOAMDP. Condition colours are greys, never the
+robots' colours: those are shuffled per participant, so a robot colour says nothing about a
+condition.
 """
 
 from __future__ import annotations
