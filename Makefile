@@ -21,7 +21,8 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 run: setup
-	@echo "Participant URL: http://$(HOST):$(PORT)/?participant=pilot-1"
+	@echo "Participant URL: http://$(HOST):$(PORT)/?participant=try-1"
+	@echo "Pilot runs (kept out of the results): the admin page's \"Create pilot link\""
 	@echo "Admin page:      http://$(HOST):$(PORT)/admin  (login printed below on first start, or APP_ADMIN_PASSWORD)"
 	$(PY) -m server --host $(HOST) --port $(PORT)
 
