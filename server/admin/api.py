@@ -90,16 +90,8 @@ def analysis_table(
     query: Annotated[service.AnalysisQuery, Query()],
 ) -> Response:
     """One table of the analysis as CSV, the file `python -m server.analysis --out` writes."""
-    options = service.analysis_options(runtime, query)
-    result = service.run_analysis(db, runtime, options, services.analysis_cache)
-    table = outputs.table_csv(result, name)
-    if table is None:
-        raise HTTPException(404, f"no analysis table named {name!r}")
-    return Response(
-        table,
-        media_type=MEDIA["csv"],
-        headers={"Content-Disposition": f'attachment; filename="{name}.csv"'},
-    )
+    result = _cached_analysis(db, runtime, services, query)
+    return _download(outputs.table_csv(result, name), MEDIA["csv"], f"{name}.csv", "table")
 
 
 @router.get("/analysis/figures/{name}.svg")
@@ -112,15 +104,26 @@ def analysis_figure(
     query: Annotated[service.AnalysisQuery, Query()],
 ) -> Response:
     """One figure of the analysis as SVG, the file `python -m server.analysis --out` writes."""
+    result = _cached_analysis(db, runtime, services, query)
+    return _download(outputs.figure_svg(result, name), "image/svg+xml", f"{name}.svg", "figure")
+
+
+def _cached_analysis(
+    db: ReadDbDep, runtime: RuntimeDep, services: ServicesDep, query: service.AnalysisQuery
+) -> dict[str, Any]:
     options = service.analysis_options(runtime, query)
-    result = service.run_analysis(db, runtime, options, services.analysis_cache)
-    svg = outputs.figure_svg(result, name)
-    if svg is None:
-        raise HTTPException(404, f"no analysis figure named {name!r}")
+    return service.run_analysis(db, runtime, options, services.analysis_cache)
+
+
+def _download(body: str | None, media_type: str, filename: str, what: str) -> Response:
+    """A file of the analysis as an attachment; 404 when the analysis has no such file."""
+    if body is None:
+        name = filename.rsplit(".", 1)[0]
+        raise HTTPException(404, f"no analysis {what} named {name!r}")
     return Response(
-        svg,
-        media_type="image/svg+xml",
-        headers={"Content-Disposition": f'attachment; filename="{name}.svg"'},
+        body,
+        media_type=media_type,
+        headers={"Content-Disposition": f'attachment; filename="{filename}"'},
     )
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hmac
 import secrets
+from functools import partial
 from typing import Annotated, Literal
 from urllib.parse import quote, urlencode
 
@@ -196,26 +197,18 @@ def exclusion_action(
 ) -> Response:
     """Exclude or include a session from a form (CSRF-checked); back to its page with a message,
     or the error shown beside the form."""
-    sid = session_id.strip()
+    reply = partial(back, request, services, return_to, session_id.strip(), "exclusions")
     if action not in ("exclude", "include"):
-        return back(request, services, return_to, sid, "exclusions", error="unknown action")
+        return reply(error="unknown action")
     act: Literal["exclude", "include"] = "exclude" if action == "exclude" else "include"
     try:
         target = service.ExclusionTarget(session_id=session_id, reason=reason)
         result = service.set_manual_exclusion(db, principal, act, target)
     except ValidationError:
-        return back(
-            request,
-            services,
-            return_to,
-            sid,
-            "exclusions",
-            error="give the session id and a reason",
-        )
+        return reply(error="give the session id and a reason")
     except HTTPException as e:
-        return back(request, services, return_to, sid, "exclusions", error=str(e.detail))
-    msg = f"{action}: session {result['session_id']} ({result['reason']})"
-    return back(request, services, return_to, sid, "exclusions", message=msg)
+        return reply(error=str(e.detail))
+    return reply(message=f"{action}: session {result['session_id']} ({result['reason']})")
 
 
 @router.post("/participants/{action}")
@@ -237,29 +230,23 @@ def participant_action(
         raise HTTPException(404, "unknown action")
     wanted = target_id.strip()
     sid = wanted if target_kind == "session_id" else ""
+    reply = partial(back, request, services, return_to, sid, action)
     if target_kind not in ("session_id", "participant_id", "prolific_pid"):
-        return back(
-            request, services, return_to, sid, action, error="choose which kind of id this is"
-        )
+        return reply(error="choose which kind of id this is")
     if not wanted:
-        return back(request, services, return_to, sid, action, error="give the id")
+        return reply(error="give the id")
     if action == "delete" and confirm != "yes":
-        return back(
-            request,
-            services,
-            return_to,
-            sid,
-            action,
-            error="deleting needs the confirmation box ticked",
-        )
+        return reply(error="deleting needs the confirmation box ticked")
     target = service.Target(**{target_kind: wanted}, reason=reason or None)
     try:
         result = service.apply_action(db, principal, action, target)
     except HTTPException as e:
         kind = target_kind.replace("_", " ").replace("pid", "id")
         detail = f"no session with {kind} {wanted!r}" if e.status_code == 404 else str(e.detail)
-        return back(request, services, return_to, sid, action, error=detail)
+        return reply(error=detail)
     n = len(result.get("withdrawn", result.get("deleted_sessions", [])))
-    if action == "delete":
-        return_to = "dashboard"  # the session's page is gone with it
-    return back(request, services, return_to, sid, action, message=f"{action}: {n} session(s)")
+    if action == "delete":  # the session's page is gone with it
+        return back(
+            request, services, "dashboard", sid, action, message=f"{action}: {n} session(s)"
+        )
+    return reply(message=f"{action}: {n} session(s)")
