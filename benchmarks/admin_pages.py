@@ -28,7 +28,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.analysis_time import PAPER, populate  # noqa: E402
+from benchmarks.analysis_time import PAPER, populate, recorded_runtime  # noqa: E402
 from server.admin import service, sessions, store  # noqa: E402
 from server.admin.cache import AnalysisCache  # noqa: E402
 from server.analysis import pipeline  # noqa: E402
@@ -36,8 +36,7 @@ from server.app import create_app  # noqa: E402
 from server.db.engine import create_tables, make_engine, make_sessionmakers  # noqa: E402
 from server.settings import Settings  # noqa: E402
 from server.study.config import load_config  # noqa: E402
-from server.study.registry import record_study, solver_version  # noqa: E402
-from server.study.runtime import build_runtime, solve_all  # noqa: E402
+from server.study.runtime import solve_all  # noqa: E402
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -79,15 +78,7 @@ def main() -> int:
         engine = make_engine(url)
         create_tables(engine)
         write, _ = make_sessionmakers(engine)
-        with write() as db:
-            study_id = record_study(
-                db,
-                config_id=loaded.config_id,
-                content_hash=loaded.content_hash,
-                config_text=loaded.text,
-                solver_version=solver_version(),
-            )
-        runtime = build_runtime(loaded, solutions, study_id)
+        runtime = recorded_runtime(write, loaded, solutions)
         n_pred = populate(url, runtime, args.participants, args.seed)
         engine.dispose()
         print(f"{args.participants} participants, {n_pred} predictions (paper.toml, SQLite)")

@@ -22,6 +22,7 @@ import tempfile
 import time
 import uuid
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from sqlalchemy import insert
@@ -44,7 +45,7 @@ from server.db.models import (  # noqa: E402
 )
 from server.settings import ROOT  # noqa: E402
 from server.study.assignment import plan  # noqa: E402
-from server.study.config import load_config  # noqa: E402
+from server.study.config import LoadedConfig, load_config  # noqa: E402
 from server.study.registry import record_study, solver_version  # noqa: E402
 from server.study.runtime import StudyRuntime, build_runtime, solve_all  # noqa: E402
 
@@ -183,6 +184,19 @@ def median_time(fn: object, runs: int) -> tuple[float, list[float]]:
     return statistics.median(times), times
 
 
+def recorded_runtime(write: Any, loaded: LoadedConfig, solutions: Any) -> StudyRuntime:
+    """The study's `studies` row written, and its runtime built on it (what the lifespan does)."""
+    with write() as db:
+        study_id = record_study(
+            db,
+            config_id=loaded.config_id,
+            content_hash=loaded.content_hash,
+            config_text=loaded.text,
+            solver_version=solver_version(),
+        )
+    return build_runtime(loaded, solutions, study_id)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--participants", type=int, default=200)
@@ -199,15 +213,7 @@ def main() -> int:
         engine = make_engine(url)
         create_tables(engine)
         write, read = make_sessionmakers(engine)
-        with write() as db:
-            study_id = record_study(
-                db,
-                config_id=loaded.config_id,
-                content_hash=loaded.content_hash,
-                config_text=loaded.text,
-                solver_version=solver_version(),
-            )
-        runtime = build_runtime(loaded, solutions, study_id)
+        runtime = recorded_runtime(write, loaded, solutions)
         t0 = time.perf_counter()
         n_pred = populate(url, runtime, args.participants, args.seed)
         print(
