@@ -42,8 +42,11 @@ from server.study import catalog
 from server.study.config import ConfigError, LoadedConfig, load_config
 from server.study.registry import record_study, solver_version
 from server.study.runtime import StudyRuntime, build_runtime, solve_all
+from server.study.served import ServedStudies
 
 log = logging.getLogger(__name__)
+
+STUDY_PATH = "/s/{slug}"  # a study's participant pages and API (docs/studies.md)
 
 
 def asset_version(static_dir: Path) -> str:
@@ -173,6 +176,7 @@ def make_services(settings: Settings) -> Services:
         token_throttle=token_throttle,
         links=Links(settings.secret_key.get_secret_value() if settings.secret_key else ""),
         entry_limiter=EntryLimiter(settings.entry_rate),
+        served=ServedStudies(write_sessions),
     )
 
 
@@ -213,8 +217,17 @@ def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
     _install_error_handlers(app)
     app.include_router(participant_pages.router)
     app.include_router(participant_routes.router)
+    # Every study at /s/{slug}/ (its API at /s/{slug}/api/…): the same routes, the study taken
+    # from the path (server/participant/scope.py); documented in docs/api.md, not repeated in
+    # the OpenAPI schema.
+    app.include_router(participant_pages.router, prefix=STUDY_PATH, include_in_schema=False)
+    app.include_router(participant_routes.router, prefix=STUDY_PATH, include_in_schema=False)
     app.include_router(admin_pages.router)
     app.include_router(admin_api.router)
+    app.include_router(admin_api.study_router, prefix=admin_api.STUDY_PREFIXES[0])
+    app.include_router(
+        admin_api.study_router, prefix=admin_api.STUDY_PREFIXES[1], include_in_schema=False
+    )
     app.include_router(admin_studies.router)
     app.include_router(health.router)
     middleware.install(app, debug=settings.debug, trusted_proxies=settings.trusted_proxy_list)

@@ -11,7 +11,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Depends, HTTPException, Request
 from fastapi.templating import Jinja2Templates
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session
@@ -25,7 +25,9 @@ from server.participant.entry_limit import EntryLimiter
 from server.participant.links import Links
 from server.settings import Settings
 from server.study.catalog import StatusCache
+from server.study.config import ConfigError
 from server.study.runtime import StudyRuntime
+from server.study.served import ServedStudies, UnknownStudy
 
 
 @dataclass(eq=False)
@@ -46,6 +48,7 @@ class Services:
     entry_limiter: EntryLimiter
     analysis_cache: AnalysisCache = field(default_factory=AnalysisCache)
     study_statuses: StatusCache = field(default_factory=StatusCache)  # registry status, ~1 s old
+    served: ServedStudies | None = None  # the other studies' runtimes (/s/{slug}/…)
     _runtime: StudyRuntime | None = field(default=None, repr=False)
 
     @property
@@ -58,6 +61,20 @@ class Services:
     def started(self, runtime: StudyRuntime) -> None:
         """Called by the lifespan, after startup solved the study: the only write of runtime."""
         self._runtime = runtime
+        if self.served is not None:
+            self.served.default = runtime
+
+    async def runtime_of(self, slug: str | None) -> StudyRuntime:
+        """The runtime of a request's study: the default one without a slug, else the slug's
+        (HTTP 404 for an unknown slug, 503 if its text cannot be solved)."""
+        if slug is None or self.served is None:
+            return self.runtime
+        try:
+            return await self.served.runtime(slug)
+        except UnknownStudy:
+            raise HTTPException(404, f"no study with id {slug[:100]!r}") from None
+        except ConfigError as e:
+            raise HTTPException(503, f"study {slug[:100]!r} cannot be served: {e}") from None
 
 
 # The plain lookups are `async def`: FastAPI runs a sync dependency in its threadpool, a thread
@@ -82,8 +99,10 @@ def get_read_db(services: ServicesDep) -> Iterator[Session]:
         yield db
 
 
-async def get_runtime(services: ServicesDep) -> StudyRuntime:
-    return services.runtime
+async def get_runtime(request: Request, services: ServicesDep) -> StudyRuntime:
+    """The study of the request: the `slug` of its path (/s/{slug}/…, /api/admin/studies/{slug}/…)
+    or, without one, the default study."""
+    return await services.runtime_of(request.path_params.get("slug"))
 
 
 async def get_settings(services: ServicesDep) -> Settings:

@@ -1,14 +1,18 @@
 """/api/admin/...: live status, the sessions list and one session, analysis (with its tables as
-CSV and figures as SVG), exports, withdraw/delete, manual exclusions (admin session or bearer
-token). Routes only: each parses, calls a service (service.py, sessions.py, participant_view.py)
-or export.py, and answers."""
+CSV and figures as SVG), exports, pilot links, withdraw/delete, manual exclusions (admin session
+or bearer token). Routes only: each parses, calls a service (service.py, sessions.py,
+participant_view.py) or export.py, and answers.
+
+`study_router` holds what belongs to one study: it is served twice, under /api/admin for the
+default study and under /api/admin/studies/{slug} for any study (server/app.py)."""
 
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, HTTPException, Query
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import Response, StreamingResponse
+from starlette.concurrency import run_in_threadpool
 
 from server.admin import export, participant_view, pilot, service, sessions
 from server.admin.auth import AdminDep
@@ -18,6 +22,8 @@ from server.deps import DbDep, ReadDbDep, RuntimeDep, ServicesDep
 from server.jsonbody import StrictJsonRoute
 
 router = APIRouter(prefix="/api/admin", tags=["admin"], route_class=StrictJsonRoute)
+study_router = APIRouter(tags=["admin"], route_class=StrictJsonRoute)
+STUDY_PREFIXES = ("/api/admin", "/api/admin/studies/{slug}")
 
 MEDIA = {"csv": "text/csv; charset=utf-8", "json": "application/json"}
 
@@ -25,7 +31,7 @@ MEDIA = {"csv": "text/csv; charset=utf-8", "json": "application/json"}
 IncludeQuery = Annotated[service.Include | None, Query(description="pilot: the pilot sessions too")]
 
 
-@router.get("/status.json")
+@study_router.get("/status.json")
 def status(
     db: ReadDbDep,
     runtime: RuntimeDep,
@@ -37,7 +43,7 @@ def status(
     return service.status_data(db, runtime, abandon_after_minutes, include == "pilot")
 
 
-@router.get("/analysis.json")
+@study_router.get("/analysis.json")
 def analysis_json(
     db: ReadDbDep,
     runtime: RuntimeDep,
@@ -51,7 +57,7 @@ def analysis_json(
     return service.run_analysis(db, runtime, options, services.analysis_cache)
 
 
-@router.get("/sessions.json")
+@study_router.get("/sessions.json")
 def sessions_list(
     db: ReadDbDep,
     runtime: RuntimeDep,
@@ -64,7 +70,7 @@ def sessions_list(
     return sessions.list_sessions(db, runtime, query, services.analysis_cache)
 
 
-@router.get("/sessions/{session_id}.json")
+@study_router.get("/sessions/{session_id}.json")
 def session_detail(
     session_id: str,
     db: ReadDbDep,
@@ -80,7 +86,7 @@ def session_detail(
     return detail
 
 
-@router.get("/analysis/tables/{name}.csv")
+@study_router.get("/analysis/tables/{name}.csv")
 def analysis_table(
     name: str,
     db: ReadDbDep,
@@ -94,7 +100,7 @@ def analysis_table(
     return _download(outputs.table_csv(result, name), MEDIA["csv"], f"{name}.csv", "table")
 
 
-@router.get("/analysis/figures/{name}.svg")
+@study_router.get("/analysis/figures/{name}.svg")
 def analysis_figure(
     name: str,
     db: ReadDbDep,
@@ -141,10 +147,13 @@ def include_participant(
     return service.set_manual_exclusion(db, principal, "include", target)
 
 
-@router.post("/pilot-links")
-def create_pilot_link(services: ServicesDep, principal: AdminDep) -> dict[str, str]:
-    """A new pilot link (signed, expires after APP_PILOT_LINK_DAYS): its session is marked pilot."""
-    return pilot.create_pilot_link(services)
+@study_router.post("/pilot-links")
+def create_pilot_link(
+    request: Request, services: ServicesDep, principal: AdminDep
+) -> dict[str, str]:
+    """A new pilot link (signed, expires after APP_PILOT_LINK_DAYS): its session is marked pilot.
+    The default study's link is /?…, a study's /s/{slug}/?…; a link works for its study only."""
+    return pilot.create_pilot_link(services, request.path_params.get("slug", ""))
 
 
 @router.post("/participants/withdraw")
@@ -159,12 +168,34 @@ def delete(target: service.Target, db: DbDep, principal: AdminDep) -> dict[str, 
     return service.apply_action(db, principal, "delete", target)
 
 
+async def export_slug(request: Request, services: ServicesDep) -> str:
+    """The slug whose rows an export holds: the path's, else the default study's (404 for a
+    slug that has neither a registry row nor data)."""
+    slug = request.path_params.get("slug")
+    if slug is None:
+        return services.runtime.config_id
+
+    def known() -> bool:
+        with services.read_sessionmaker() as db:
+            return service.study_known(db, slug)
+
+    if not await run_in_threadpool(known):
+        raise HTTPException(404, f"no study with id {slug[:100]!r}")
+    return str(slug)
+
+
+ExportSlugDep = Annotated[str, Depends(export_slug)]
+
+
 def _export_route(table: str, fmt: Literal["csv", "json"]) -> None:
     def handler(
-        services: ServicesDep, principal: AdminDep, include: IncludeQuery = None
+        services: ServicesDep,
+        slug: ExportSlugDep,
+        principal: AdminDep,
+        include: IncludeQuery = None,
     ) -> StreamingResponse:
         return StreamingResponse(
-            export.stream_table(services.read_sessionmaker, table, fmt, include == "pilot"),
+            export.stream_table(services.read_sessionmaker, table, fmt, include == "pilot", slug),
             media_type=MEDIA[fmt],
             headers={"Content-Disposition": f'attachment; filename="{table}.{fmt}"'},
         )
@@ -174,7 +205,9 @@ def _export_route(table: str, fmt: Literal["csv", "json"]) -> None:
         f"Streamed export of {table} as {fmt.upper()} (one row per database row; pilot sessions "
         "only with ?include=pilot)."
     )
-    router.add_api_route(f"/export/{table}.{fmt}", handler, methods=["GET"], name=handler.__name__)
+    study_router.add_api_route(
+        f"/export/{table}.{fmt}", handler, methods=["GET"], name=handler.__name__
+    )
 
 
 for _table in export.TABLES:
@@ -182,16 +215,23 @@ for _table in export.TABLES:
         _export_route(_table, _fmt)  # type: ignore[arg-type]
 
 
-@router.get("/export/bundle.zip")
+@study_router.get("/export/bundle.zip")
 def export_bundle(
-    services: ServicesDep, principal: AdminDep, include: IncludeQuery = None
+    request: Request,
+    services: ServicesDep,
+    runtime: RuntimeDep,
+    principal: AdminDep,
+    include: IncludeQuery = None,
 ) -> StreamingResponse:
     """The Psych-DS bundle: every table per study, dataset_description.json, codebook, configs,
     the server's analysis, manifest and SHA-256 per file (pilot sessions only with
-    ?include=pilot)."""
+    ?include=pilot). Under /api/admin/studies/{slug}: that study's rows alone."""
     stamp = utcnow().strftime("%Y%m%dT%H%M%SZ")
+    only_slug = "slug" in request.path_params
     return StreamingResponse(
-        export.stream_bundle(services.read_sessionmaker, services.runtime, include == "pilot"),
+        export.stream_bundle(
+            services.read_sessionmaker, runtime, include == "pilot", only_slug=only_slug
+        ),
         media_type="application/zip",
         headers={"Content-Disposition": f'attachment; filename="predictability-{stamp}.zip"'},
     )

@@ -70,12 +70,15 @@ def snapshot(db: Session) -> None:
         db.connection(execution_options={"isolation_level": "REPEATABLE READ"})
 
 
-def exclusion_flags(db: Session, include_pilot: bool) -> dict[str, list[str]]:
+def exclusion_flags(
+    db: Session, include_pilot: bool, slug: str | None = None
+) -> dict[str, list[str]]:
     """session_id -> the exclusion rules that remove it, for every analysed session of every
-    study (each with its own config's [analysis] defaults); withdrawn sessions are absent."""
+    study (or of one slug's), each with its own config's [analysis] defaults; withdrawn sessions
+    are absent."""
     query = service.AnalysisQuery(include="pilot" if include_pilot else None)
     flags: dict[str, list[str]] = {}
-    for st in store.study_rows(db):
+    for st in store.study_rows(db, slug):
         options = service.options_from_config(service.config_analysis(st.config_text), query)
         dataset = tables.load_dataset(db, st.id, st.config_text)
         flags.update(pipeline.exclusion_flags(dataset, st.config_id, st.content_hash, options))
@@ -93,11 +96,13 @@ def flagged(
 
 
 def table_rows(
-    db: Session, table: str, include_pilot: bool, study_pk: int | None = None
+    db: Session, table: str, include_pilot: bool, slug: str | None = None
 ) -> Iterator[dict[str, Any]]:
-    rows = TABLES[table](db, study_pk=study_pk, include_pilot=include_pilot)
+    """A table's rows: of every study, or of one slug's (every content version under it)."""
+    pks = None if slug is None else tuple(st.id for st in store.study_rows(db, slug))
+    rows = TABLES[table](db, study_pk=pks, include_pilot=include_pilot)
     if table in FLAGGED:
-        return flagged(rows, exclusion_flags(db, include_pilot))
+        return flagged(rows, exclusion_flags(db, include_pilot, slug))
     return rows
 
 
@@ -136,13 +141,18 @@ def json_chunks(rows: Iterable[dict[str, Any]], columns: list[str]) -> Iterator[
 
 
 def stream_table(
-    factory: SessionFactory, table: str, fmt: str, include_pilot: bool = False
+    factory: SessionFactory,
+    table: str,
+    fmt: str,
+    include_pilot: bool = False,
+    slug: str | None = None,
 ) -> Iterator[bytes]:
-    """One table of every study as CSV or JSON (one row per database row)."""
+    """One table of a study's (`slug`; None: every study) as CSV or JSON (one row per database
+    row)."""
     columns = list(CODEBOOK[table])
     with factory() as db:
         snapshot(db)
-        rows = table_rows(db, table, include_pilot)
+        rows = table_rows(db, table, include_pilot, slug)
         yield from csv_chunks(rows, columns) if fmt == "csv" else json_chunks(rows, columns)
 
 
@@ -212,20 +222,25 @@ class _Bundle:
 
 
 def stream_bundle(
-    factory: SessionFactory, runtime: StudyRuntime, include_pilot: bool = False
+    factory: SessionFactory,
+    runtime: StudyRuntime,
+    include_pilot: bool = False,
+    only_slug: bool = False,
 ) -> Iterator[bytes]:
     """bundle.zip, a Psych-DS dataset: per study with sessions (the running one always) every
     table under data/ (CSV) and json/, the codebook, the configs, the server's analysis of the
-    running study, README, manifest.json (solver version, row counts, SHA-256) and SHA256SUMS."""
+    running study, README, manifest.json (solver version, row counts, SHA-256) and SHA256SUMS.
+    only_slug: the studies rows of runtime's slug alone (a study's own bundle)."""
     bundle = _Bundle()
     created = iso(utcnow())
+    slug = runtime.config_id if only_slug else None
     with factory() as db:
         snapshot(db)
-        flags = exclusion_flags(db, include_pilot)
+        flags = exclusion_flags(db, include_pilot, slug)
         counts = store.session_counts(db, include_pilot)
         studies = [
             st
-            for st in store.study_rows(db)
+            for st in store.study_rows(db, slug)
             if counts.get(st.id)
             or (st.config_id, st.content_hash) == (runtime.config_id, runtime.content_hash)
         ]

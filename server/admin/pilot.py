@@ -7,6 +7,7 @@ from __future__ import annotations
 from server.deps import Services
 
 
-def create_pilot_link(services: Services) -> dict[str, str]:
-    """POST /api/admin/pilot-links: {"url": "/?participant=pilot-…&pilot=TOKEN"}."""
-    return {"url": services.links.pilot_link()}
+def create_pilot_link(services: Services, slug: str = "") -> dict[str, str]:
+    """POST /api/admin/pilot-links: {"url": "/?participant=pilot-…&pilot=TOKEN"}; a study's
+    (POST /api/admin/studies/{slug}/pilot-links): {"url": "/s/{slug}/?participant=…"}."""
+    return {"url": services.links.pilot_link(slug)}

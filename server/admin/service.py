@@ -29,6 +29,7 @@ from server.analysis.options import (
 )
 from server.clock import as_utc, iso, iso_or_none, utcnow
 from server.db.models import SessionStatus
+from server.study import catalog
 from server.study.runtime import StudyRuntime
 
 __all__ = ["AnalysisQuery", "Include", "config_analysis", "options_from_config"]
@@ -37,6 +38,11 @@ __all__ = ["AnalysisQuery", "Include", "config_analysis", "options_from_config"]
 def is_abandoned(last_seen: datetime | None, now: datetime, minutes: int) -> bool:
     """In progress but not seen for `minutes`: shown as abandoned, never stored as such."""
     return last_seen is not None and now - last_seen > timedelta(minutes=minutes)
+
+
+def study_known(db: Session, slug: str) -> bool:
+    """Whether a slug names a study: a registry row, or data collected under it."""
+    return catalog.get_entry(db, slug) is not None or bool(store.study_rows(db, slug))
 
 
 def analysis_options(runtime: StudyRuntime, query: AnalysisQuery | None = None) -> AnalysisOptions:
@@ -85,7 +91,7 @@ def status_data(
     Pilot sessions are listed (marked) but counted only with include_pilot."""
     now = utcnow()
     minutes = abandon_minutes or runtime.config.study.abandon_after_minutes
-    sessions = store.dashboard_sessions(db)
+    sessions = store.dashboard_sessions(db, runtime.config_id)  # the dashboard is per study
     rts = store.session_rts(db)
     manual = store.manual_exclusions_in_force(db)
     counted = {s["session_pk"] for s in sessions if include_pilot or not s["pilot"]}

@@ -77,8 +77,9 @@ def recent_audit(db: Session, limit: int = 50) -> list[AuditRecord]:
 # ---- dashboard --------------------------------------------------------------------------------
 
 
-def dashboard_sessions(db: Session) -> list[dict[str, Any]]:
-    """One dict per session: identity, status, assignment, progress, last prediction, blur count."""
+def dashboard_sessions(db: Session, slug: str | None = None) -> list[dict[str, Any]]:
+    """One dict per session (of one slug's studies, or of all): identity, status, assignment,
+    progress, last prediction, blur count."""
     answered = dict(
         db.execute(
             select(Prediction.trajectory_id, func.count()).group_by(Prediction.trajectory_id)
@@ -88,13 +89,16 @@ def dashboard_sessions(db: Session) -> list[dict[str, Any]]:
     trajs: dict[int, list[Trial]] = defaultdict(list)
     for t in db.scalars(select(Trial).order_by(Trial.session_id, Trial.id)):
         trajs[t.session_id].append(t)
-    rows = db.execute(
+    q = (
         select(ParticipantSession, Participant, Study, Assignment)
         .join(Participant, ParticipantSession.participant_id == Participant.id)
         .join(Study, Participant.study_id == Study.id)
         .outerjoin(Assignment, Assignment.session_id == ParticipantSession.id)
         .order_by(ParticipantSession.id)
-    ).all()
+    )
+    if slug is not None:
+        q = q.where(Study.config_id == slug)
+    rows = db.execute(q).all()
     out = []
     for sess, part, study, assignment in rows:
         ts = sorted(trajs.get(sess.id, []), key=lambda t: (t.block, t.maze_position))
@@ -200,8 +204,12 @@ def delete_participants_of(db: Session, sessions: list[ParticipantSession]) -> l
     return removed
 
 
-def study_rows(db: Session) -> list[Study]:
-    return list(db.scalars(select(Study).order_by(Study.id)))
+def study_rows(db: Session, slug: str | None = None) -> list[Study]:
+    """Every `studies` row (a content under which data was collected), or one slug's."""
+    q = select(Study).order_by(Study.id)
+    if slug is not None:
+        q = q.where(Study.config_id == slug)
+    return list(db.scalars(q))
 
 
 def session_counts(db: Session, include_pilot: bool) -> dict[int, int]:

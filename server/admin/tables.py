@@ -40,9 +40,15 @@ def ms(value: float | None) -> float | None:
     return None if value is None else round(value, MS_DIGITS)
 
 
-def _scoped(q: Any, study_pk: int | None, include_pilot: bool) -> Any:
-    """q joined to its session's participant and study, narrowed to one study / no pilots."""
-    if study_pk is not None:
+# One `studies` row (its pk), several (a slug's content versions), or None: every study.
+StudyPks = int | tuple[int, ...] | None
+
+
+def _scoped(q: Any, study_pk: StudyPks, include_pilot: bool) -> Any:
+    """q joined to its session's participant and study, narrowed to the study rows / no pilots."""
+    if isinstance(study_pk, tuple):
+        q = q.where(Participant.study_id.in_(study_pk))
+    elif study_pk is not None:
         q = q.where(Participant.study_id == study_pk)
     if not include_pilot:
         q = q.where(ParticipantSession.pilot == false())
@@ -73,7 +79,7 @@ def blur_counts(db: Session) -> dict[int, int]:
 def iter_predictions(
     db: Session,
     *,
-    study_pk: int | None = None,
+    study_pk: StudyPks = None,
     include_pilot: bool = False,
     test_only: bool = False,
 ) -> Iterator[dict[str, Any]]:
@@ -143,7 +149,7 @@ def iter_predictions(
 def iter_trajectories(
     db: Session,
     *,
-    study_pk: int | None = None,
+    study_pk: StudyPks = None,
     include_pilot: bool = False,
     test_only: bool = False,
 ) -> Iterator[dict[str, Any]]:
@@ -182,7 +188,7 @@ def iter_trajectories(
 
 
 def iter_questionnaires(
-    db: Session, *, study_pk: int | None = None, include_pilot: bool = False
+    db: Session, *, study_pk: StudyPks = None, include_pilot: bool = False
 ) -> Iterator[dict[str, Any]]:
     q = select(
         QuestionnaireResponse,
@@ -230,7 +236,7 @@ def color_policy_map(assignment: Assignment | None) -> dict[str, str]:
 
 
 def iter_finals(
-    db: Session, *, study_pk: int | None = None, include_pilot: bool = False
+    db: Session, *, study_pk: StudyPks = None, include_pilot: bool = False
 ) -> Iterator[dict[str, Any]]:
     q = select(
         FinalQuestionnaire,
@@ -268,7 +274,7 @@ def iter_finals(
 
 
 def iter_sessions(
-    db: Session, *, study_pk: int | None = None, include_pilot: bool = False
+    db: Session, *, study_pk: StudyPks = None, include_pilot: bool = False
 ) -> Iterator[dict[str, Any]]:
     counts = dict(
         db.execute(
@@ -311,7 +317,7 @@ def iter_sessions(
 
 
 def iter_events(
-    db: Session, *, study_pk: int | None = None, include_pilot: bool = False
+    db: Session, *, study_pk: StudyPks = None, include_pilot: bool = False
 ) -> Iterator[dict[str, Any]]:
     q = select(
         PageEvent,
@@ -342,7 +348,7 @@ def iter_events(
 
 
 def iter_exclusions(
-    db: Session, *, study_pk: int | None = None, include_pilot: bool = False
+    db: Session, *, study_pk: StudyPks = None, include_pilot: bool = False
 ) -> Iterator[dict[str, Any]]:
     q = select(
         ManualExclusion, ParticipantSession.public_id, Participant.external_id, Study.config_id

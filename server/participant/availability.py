@@ -1,5 +1,6 @@
-"""Whether the study served at / takes new participants: its registry status (paused or closed:
-no), read from the database at most about once a second per process (StatusCache)."""
+"""Whether a study takes new participants: its registry status (draft, paused or closed: no; a
+pilot link passes), read from the database at most about once a second per process
+(StatusCache)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ from server.study import catalog
 
 # What a participant who arrives at a study that is not open reads (docs/studies.md).
 REFUSALS: dict[str, str] = {
+    # A draft is reached only by its pilot links ("preview as participant").
+    StudyStatus.DRAFT: "This study is not taking participants right now. Please try again later.",
     StudyStatus.PAUSED: "This study is not taking participants right now. Please try again later.",
     StudyStatus.CLOSED: (
         "This study is closed: it is not taking participants any more. Thank you for your interest."
@@ -18,10 +21,9 @@ REFUSALS: dict[str, str] = {
 }
 
 
-async def refusal(services: Services) -> str | None:
-    """The polite refusal for a new participant of the default study, or None when it is open.
-    A participant with a session is never asked: they finish normally."""
-    slug = services.runtime.config_id
+async def refusal(services: Services, slug: str) -> str | None:
+    """The polite refusal for a new participant of study `slug`, or None when it is open. A
+    participant with a session is never asked: they finish normally."""
     hit = services.study_statuses.fresh(slug)
     if hit is not None:
         status = hit[0]

@@ -41,6 +41,7 @@ class EntryTicket:
     prolific_session_id: str | None
     pilot: bool
     nonce: str
+    study: str = ""  # the slug of a /s/{slug}/ entry, "" for the default study's (at /)
 
 
 class Links:
@@ -61,6 +62,7 @@ class Links:
         prolific_study_id: str | None = None,
         prolific_session_id: str | None = None,
         pilot: bool = False,
+        study: str = "",
     ) -> EntryTicket:
         """A ticket for a new arrival; no id in the link gets an anonymous id now, so that a
         retried consent names the same participant."""
@@ -71,20 +73,25 @@ class Links:
             prolific_session_id=prolific_session_id,
             pilot=pilot,
             nonce=secrets.token_urlsafe(16),
+            study=study,
         )
 
     def entry_token(self, ticket: EntryTicket) -> str:
         return self._entry.dumps(asdict(ticket))
 
-    def read_entry(self, token: str | None, max_age_s: int = ENTRY_MAX_AGE_S) -> EntryTicket | None:
-        """The ticket of a valid entry cookie, else None (missing, forged or expired alike)."""
+    def read_entry(
+        self, token: str | None, max_age_s: int = ENTRY_MAX_AGE_S, study: str = ""
+    ) -> EntryTicket | None:
+        """The ticket of a valid entry cookie of `study` ("" the default), else None (missing,
+        forged, expired or another study's alike)."""
         if not token:
             return None
         try:
             data = self._entry.loads(token, max_age=max_age_s)
-            return EntryTicket(**data)
+            ticket = EntryTicket(**data)
         except (BadSignature, TypeError):
             return None
+        return ticket if ticket.study == study else None
 
     def session_token(self, ticket: EntryTicket) -> str:
         """The session cookie's token made by consenting with this ticket: the same every time."""
@@ -93,15 +100,21 @@ class Links:
 
     # ---- the pilot link -------------------------------------------------------------------
 
-    def pilot_link(self) -> str:
+    def pilot_link(self, study: str = "") -> str:
         """A new pilot link (a path with its query): its own participant id and a signed token
-        naming that id."""
+        naming that id (and the study's slug, for /s/{slug}/: a link works for its study only)."""
         participant = f"{PILOT_PREFIX}{secrets.token_hex(6)}"
-        return f"/?participant={participant}&pilot={self._pilot.dumps(participant)}"
+        base = f"/s/{study}" if study else ""
+        token = self._pilot.dumps(_pilot_name(participant, study))
+        return f"{base}/?participant={participant}&pilot={token}"
 
-    def check_pilot(self, token: str, participant: str | None, max_age_s: int) -> None:
-        """Raises LinkRefused unless `token` was signed by this app for `participant` within
-        max_age_s."""
+    def check_pilot(
+        self, token: str, participant: str | None, max_age_s: int, study: str = ""
+    ) -> None:
+        """Raises LinkRefused unless `token` was signed by this app for `participant` (of
+        `study`) within max_age_s."""
+        if participant is not None:
+            participant = _pilot_name(participant, study)
         try:
             named = self._pilot.loads(token, max_age=max_age_s)
         except SignatureExpired as e:
@@ -110,3 +123,9 @@ class Links:
             raise LinkRefused(expired=False) from e
         if not isinstance(named, str) or named != participant:
             raise LinkRefused(expired=False)
+
+
+def _pilot_name(participant: str, study: str) -> str:
+    """What a pilot token signs: the participant id, prefixed by its study's slug for
+    /s/{slug}/ links (the default study's links sign the id alone, as before)."""
+    return f"{study}/{participant}" if study else participant

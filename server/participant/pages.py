@@ -6,7 +6,7 @@ from __future__ import annotations
 import html
 import re
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import FileResponse, HTMLResponse, Response
 from starlette.concurrency import run_in_threadpool
 
@@ -14,13 +14,9 @@ from server.deps import ServicesDep
 from server.errors import FieldError, StoreError
 from server.participant import availability
 from server.participant.entry import EntryIds, has_session, resume
-from server.participant.links import ENTRY_COOKIE, ENTRY_MAX_AGE_S, LinkRefused
-from server.participant.routes import (
-    COOKIE_NAME,
-    SESSION_COOKIE_MAX_AGE_S,
-    client_address,
-    submit_orm,
-)
+from server.participant.links import ENTRY_MAX_AGE_S, LinkRefused
+from server.participant.routes import client_address, set_session_cookie, submit_orm
+from server.participant.scope import Scope, get_scope
 
 router = APIRouter(tags=["pages"])
 
@@ -65,19 +61,19 @@ def _unavailable_page(message: str, redirect: str) -> HTMLResponse:
     return HTMLResponse(body, headers={"Cache-Control": "no-store"})
 
 
-def _entry_ids(request: Request, services: ServicesDep) -> EntryIds:
+def _entry_ids(request: Request, services: ServicesDep, scope: Scope) -> EntryIds:
     """The link's ids; a pilot link's token checked (403 page if forged or expired)."""
     participant = _query_id(request, "participant")
     prolific_pid = _query_id(request, "PROLIFIC_PID")
     external_id = participant or prolific_pid
-    if external_id is None and services.runtime.config.study.require_participant_id:
+    if external_id is None and scope.runtime.config.study.require_participant_id:
         raise FieldError("participant", "this study needs a participant id in the link")
     pilot_token = request.query_params.get("pilot")
     if pilot_token is not None:
         if not _PILOT_TOKEN_RE.match(pilot_token):
             raise LinkRefused(expired=False)
         max_age = int(services.settings.pilot_link_days * 86400)
-        services.links.check_pilot(pilot_token, external_id, max_age)
+        services.links.check_pilot(pilot_token, external_id, max_age, study=scope.slug)
     return EntryIds(
         external_id=external_id,
         prolific_pid=prolific_pid,
@@ -102,10 +98,18 @@ async def entry(request: Request, services: ServicesDep) -> Response:
             headers={"Retry-After": str(wait)},
             refresh_s=wait,
         )
-    runtime = services.runtime
-    cookie = request.cookies.get(COOKIE_NAME)
     try:
-        ids = _entry_ids(request, services)
+        scope = await get_scope(request, services)
+    except HTTPException as e:
+        if e.status_code == 404:
+            return _message_page(
+                404, "There is no such study. Please check the link you were given."
+            )
+        return _message_page(e.status_code, "This study cannot be opened right now.")
+    runtime = scope.runtime
+    cookie = request.cookies.get(scope.session_cookie)
+    try:
+        ids = _entry_ids(request, services, scope)
         resumed, token = False, None
         # An anonymous first visit touches no database at all (the entry flood's case).
         if cookie or ids.external_id:
@@ -125,22 +129,26 @@ async def entry(request: Request, services: ServicesDep) -> Response:
     except StoreError as e:
         return _message_page(e.status_code if e.status_code != 422 else 400, e.message)
     # A pilot link (the researcher's own run) passes; a participant with a session finishes.
-    if not resumed and not ids.pilot and (refusal := await availability.refusal(services)):
+    refusal = None
+    if not resumed and not ids.pilot:
+        refusal = await availability.refusal(services, runtime.config_id)
+    if refusal:
         return _unavailable_page(refusal, runtime.config.study.unavailable_redirect)
     response = services.templates.TemplateResponse(
         request,
         "study.html",
-        {"title": runtime.config.study.title, "asset_version": services.asset_version},
+        {
+            "title": runtime.config.study.title,
+            "asset_version": services.asset_version,
+            "base": scope.base,
+        },
         headers={"Cache-Control": "no-store"},
     )
     secure = request.url.scheme == "https"
     if resumed:
         if token is not None:
-            response.set_cookie(
-                COOKIE_NAME, token, max_age=SESSION_COOKIE_MAX_AGE_S, path="/", httponly=True,
-                samesite="lax", secure=secure,
-            )  # fmt: skip
-        response.delete_cookie(ENTRY_COOKIE, path="/")
+            set_session_cookie(response, request, scope, token)
+        response.delete_cookie(scope.entry_cookie, path=scope.cookie_path)
     else:
         ticket = services.links.new_ticket(
             ids.external_id,
@@ -148,13 +156,14 @@ async def entry(request: Request, services: ServicesDep) -> Response:
             prolific_study_id=ids.prolific_study_id,
             prolific_session_id=ids.prolific_session_id,
             pilot=ids.pilot,
+            study=scope.slug,
         )
         response.set_cookie(
-            ENTRY_COOKIE, services.links.entry_token(ticket), max_age=ENTRY_MAX_AGE_S, path="/",
-            httponly=True, samesite="lax", secure=secure,
+            scope.entry_cookie, services.links.entry_token(ticket), max_age=ENTRY_MAX_AGE_S,
+            path=scope.cookie_path, httponly=True, samesite="lax", secure=secure,
         )  # fmt: skip
         if cookie:
-            response.delete_cookie(COOKIE_NAME, path="/")
+            response.delete_cookie(scope.session_cookie, path=scope.cookie_path)
     return response
 
 

@@ -11,18 +11,17 @@ from collections.abc import Callable
 from typing import Annotated, TypeVar
 
 from fastapi import APIRouter, Depends, Request
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from sqlalchemy.orm import Session
 
 from server.db.models import ParticipantSession
 from server.db.writer import session_op
-from server.deps import ReadDbDep, RuntimeDep, ServicesDep
+from server.deps import ReadDbDep, ServicesDep
 from server.errors import StoreError, TooManyRequests, Unauthorized
 from server.jsonbody import StrictJsonRoute
 from server.participant import availability, state, writes
 from server.participant.entry import consent_entry
 from server.participant.idempotency import Ack
-from server.participant.links import ENTRY_COOKIE
 from server.participant.predictions import PredictionOp
 from server.participant.schemas import (
     CompleteIn,
@@ -34,11 +33,12 @@ from server.participant.schemas import (
     parse_json_body,
     questionnaire_model,
 )
+from server.participant.scope import SESSION_COOKIE, Scope, ScopeDep
 from server.participant.sessions import participant_session
 
 router = APIRouter(prefix="/api", tags=["participant"], route_class=StrictJsonRoute)
 
-COOKIE_NAME = "pl_session"
+COOKIE_NAME = SESSION_COOKIE  # the default study's; a slug's is Scope.session_cookie
 # The session cookie survives a browser restart; resume by participant id covers the rest.
 SESSION_COOKIE_MAX_AGE_S = 14 * 24 * 3600
 T = TypeVar("T")
@@ -50,9 +50,9 @@ def client_address(request: Request) -> str:
     return request.client.host if request.client else "unknown"
 
 
-def get_participant(request: Request, db: ReadDbDep, runtime: RuntimeDep) -> ParticipantSession:
-    """The session of the pl_session cookie, for reads (writes look it up in their operation)."""
-    return participant_session(db, runtime, request.cookies.get(COOKIE_NAME))
+def get_participant(request: Request, db: ReadDbDep, scope: ScopeDep) -> ParticipantSession:
+    """The session of the study's cookie, for reads (writes look it up in their operation)."""
+    return participant_session(db, scope.runtime, request.cookies.get(scope.session_cookie))
 
 
 ParticipantDep = Annotated[ParticipantSession, Depends(get_participant)]
@@ -66,12 +66,22 @@ async def submit_orm(services: ServicesDep, fn: Callable[[Session], T]) -> T:
 
 
 async def write(
-    request: Request, services: ServicesDep, fn: Callable[[Session, ParticipantSession], T]
+    request: Request,
+    services: ServicesDep,
+    scope: Scope,
+    fn: Callable[[Session, ParticipantSession], T],
 ) -> T:
     """fn(db, the cookie's session) run by the writer (submit_orm)."""
-    token = request.cookies.get(COOKIE_NAME)
-    runtime = services.runtime
+    token = request.cookies.get(scope.session_cookie)
+    runtime = scope.runtime
     return await submit_orm(services, lambda db: fn(db, participant_session(db, runtime, token)))
+
+
+def set_session_cookie(response: Response, request: Request, scope: Scope, token: str) -> None:
+    response.set_cookie(
+        scope.session_cookie, token, max_age=SESSION_COOKIE_MAX_AGE_S, path=scope.cookie_path,
+        httponly=True, samesite="lax", secure=request.url.scheme == "https",
+    )  # fmt: skip
 
 
 def _ack(ack: Ack) -> JSONResponse:
@@ -79,13 +89,17 @@ def _ack(ack: Ack) -> JSONResponse:
 
 
 @router.get("/session")
-def get_session_state(request: Request, db: ReadDbDep, services: ServicesDep) -> JSONResponse:
+def get_session_state(
+    request: Request, db: ReadDbDep, services: ServicesDep, scope: ScopeDep
+) -> JSONResponse:
     """The resume state: protocol texts, every trial with the steps already stored (and only the
     moves already revealed), progress; before consent, the protocol alone."""
-    runtime = services.runtime
-    token = request.cookies.get(COOKIE_NAME)
+    runtime = scope.runtime
+    token = request.cookies.get(scope.session_cookie)
     if not token:
-        ticket = services.links.read_entry(request.cookies.get(ENTRY_COOKIE))
+        ticket = services.links.read_entry(
+            request.cookies.get(scope.entry_cookie), study=scope.slug
+        )
         if ticket is None:
             raise Unauthorized.no_session()
         return JSONResponse(state.entry_state(runtime, ticket), headers=NO_STORE)
@@ -95,31 +109,32 @@ def get_session_state(request: Request, db: ReadDbDep, services: ServicesDep) ->
 
 
 @router.post("/consent")
-async def post_consent(body: ConsentIn, request: Request, services: ServicesDep) -> JSONResponse:
+async def post_consent(
+    body: ConsentIn, request: Request, services: ServicesDep, scope: ScopeDep
+) -> JSONResponse:
     """Record consent (idempotent: the first time is kept). With an entry token, this creates the
     session (one, however often it is sent) and sets its cookie."""
     ticket = None
-    if not request.cookies.get(COOKIE_NAME):
-        ticket = services.links.read_entry(request.cookies.get(ENTRY_COOKIE))
+    if not request.cookies.get(scope.session_cookie):
+        ticket = services.links.read_entry(
+            request.cookies.get(scope.entry_cookie), study=scope.slug
+        )
     if ticket is None:
-        return JSONResponse(await write(request, services, writes.record_consent))
+        return JSONResponse(await write(request, services, scope, writes.record_consent))
     address = client_address(request)
     if not services.entry_limiter.allow("consent", address):
         raise TooManyRequests(services.entry_limiter.retry_after("consent", address))
-    runtime, links = services.runtime, services.links
+    runtime, links = scope.runtime, services.links
     token = links.session_token(ticket)
     user_agent = request.headers.get("user-agent")
     # Paused or closed: 409 for a new session (a pilot's passes, an existing one resumes).
-    refuse_new = None if ticket.pilot else await availability.refusal(services)
+    refuse_new = None if ticket.pilot else await availability.refusal(services, runtime.config_id)
     done = await submit_orm(
         services, lambda db: consent_entry(db, runtime, ticket, token, user_agent, refuse_new)
     )
     response = JSONResponse(done, headers=NO_STORE)
-    response.set_cookie(
-        COOKIE_NAME, token, max_age=SESSION_COOKIE_MAX_AGE_S, path="/", httponly=True,
-        samesite="lax", secure=request.url.scheme == "https",
-    )  # fmt: skip
-    response.delete_cookie(ENTRY_COOKIE, path="/")
+    set_session_cookie(response, request, scope, token)
+    response.delete_cookie(scope.entry_cookie, path=scope.cookie_path)
     return response
 
 
@@ -133,20 +148,24 @@ PREDICTION_BODY = {
 
 
 @router.post("/predictions", openapi_extra={"requestBody": PREDICTION_BODY})
-async def post_prediction(request: Request, services: ServicesDep) -> JSONResponse:
+async def post_prediction(request: Request, services: ServicesDep, scope: ScopeDep) -> JSONResponse:
     """One arrow-key prediction; a retry gets the original acknowledgement."""
     body = parse_json_body(PredictionIn, await request.body(), request.headers.get("content-type"))
-    token = request.cookies.get(COOKIE_NAME)
+    token = request.cookies.get(scope.session_cookie)
     if not token:
         raise Unauthorized.no_session()
-    op = PredictionOp(services.runtime, services.hot_cache, token, body)
+    op = PredictionOp(scope.runtime, services.hot_cache, token, body)
     return _ack(await services.writer.submit(op))
 
 
 @router.post("/events")
-async def post_event(body: EventIn, request: Request, services: ServicesDep) -> JSONResponse:
+async def post_event(
+    body: EventIn, request: Request, services: ServicesDep, scope: ScopeDep
+) -> JSONResponse:
     """A page event (blur, visibility, fullscreen, reload, early press, offline)."""
-    return _ack(await write(request, services, lambda db, s: writes.record_event(db, s, body)))
+    return _ack(
+        await write(request, services, scope, lambda db, s: writes.record_event(db, s, body))
+    )
 
 
 # The questionnaire's fields are the study's items ([study.questionnaire] items): its body model
@@ -158,31 +177,39 @@ QUESTIONNAIRE_BODY = {
 
 
 @router.post("/questionnaire", openapi_extra={"requestBody": QUESTIONNAIRE_BODY})
-async def post_questionnaire(request: Request, services: ServicesDep) -> JSONResponse:
+async def post_questionnaire(
+    request: Request, services: ServicesDep, scope: ScopeDep
+) -> JSONResponse:
     """The Likert questionnaire after a block: one field per item of the study."""
-    items = services.runtime.item_names
+    items = scope.runtime.item_names
     raw = await request.body()
     body = parse_json_body(questionnaire_model(items), raw, request.headers.get("content-type"))
     return _ack(
         await write(
-            request, services, lambda db, s: writes.record_questionnaire(db, s, body, items)
+            request, services, scope, lambda db, s: writes.record_questionnaire(db, s, body, items)
         )
     )
 
 
 @router.post("/final")
-async def post_final(body: FinalIn, request: Request, services: ServicesDep) -> JSONResponse:
+async def post_final(
+    body: FinalIn, request: Request, services: ServicesDep, scope: ScopeDep
+) -> JSONResponse:
     """Age, gender and the two rankings of the robots."""
-    runtime = services.runtime
+    runtime = scope.runtime
     return _ack(
-        await write(request, services, lambda db, s: writes.record_final(db, runtime, s, body))
+        await write(
+            request, services, scope, lambda db, s: writes.record_final(db, runtime, s, body)
+        )
     )
 
 
 @router.post("/complete")
-async def post_complete(body: CompleteIn, request: Request, services: ServicesDep) -> JSONResponse:
+async def post_complete(
+    body: CompleteIn, request: Request, services: ServicesDep, scope: ScopeDep
+) -> JSONResponse:
     """Finish: 409 listing what is missing, else the completion code and redirect URL."""
-    runtime = services.runtime
-    done = await write(request, services, lambda db, s: writes.complete(db, runtime, s))
+    runtime = scope.runtime
+    done = await write(request, services, scope, lambda db, s: writes.complete(db, runtime, s))
     services.study_statuses.forget(runtime.config_id)  # the cap may have closed the study
     return JSONResponse(done, headers=NO_STORE)

@@ -3,7 +3,7 @@
 // wire the outbox to the "saving…" mark and the page events (blur/focus, visibility, fullscreen,
 // reload) to the outbox. Every text shown comes from the study config (protocol).
 
-import { Outbox, getJson, newClientId, postJson } from "./net.js";
+import { Outbox, getJson, newClientId, postJson, setApiBase } from "./net.js";
 import { passDeviceCheck } from "./device.js";
 import { setProgress, setProgressText, setSaving } from "./render.js";
 import { mazeTrial } from "./task.js";
@@ -29,6 +29,8 @@ const progressLabel = document.querySelector("[data-testid=progress-label]");
 const savingMark = document.querySelector("[data-testid=saving]");
 const fullscreenButton = document.querySelector("[data-testid=fullscreen]");
 const pilotBar = document.querySelector("[data-testid=pilot-bar]");
+
+setApiBase(document.documentElement.dataset.base);
 
 let outbox = null;
 let where = { block: null, maze_position: null, step: null }; // for page events

@@ -12,6 +12,18 @@ const REQUEST_TIMEOUT_MS = 15000;
 // client bugs. Everything else (network errors, 401, 408, 429, 5xx) is retried.
 const FINAL_REFUSALS = new Set([400, 409, 413, 422]);
 
+// A study served under /s/{slug}/ has its API under /s/{slug}/api/…: every URL the page asks for
+// ("/api/…", also the outbox's stored ones) is taken relative to that prefix.
+let apiBase = "";
+
+export function setApiBase(base) {
+  apiBase = base || "";
+}
+
+function apiUrl(url) {
+  return url.startsWith("/api/") ? apiBase + url : url;
+}
+
 export function newClientId() {
   if (typeof crypto.randomUUID === "function") return crypto.randomUUID();
   // RFC 4122 version 4 from getRandomValues (browsers without randomUUID, or plain http).
@@ -23,7 +35,7 @@ export function newClientId() {
 }
 
 export async function getJson(url) {
-  const response = await fetch(url, {
+  const response = await fetch(apiUrl(url), {
     credentials: "same-origin",
     headers: { Accept: "application/json" },
     cache: "no-store",
@@ -40,7 +52,7 @@ export async function postJson(url, body) {
   const controller = new AbortController();
   const timer = setTimeout(() => controller.abort(), REQUEST_TIMEOUT_MS);
   try {
-    const response = await fetch(url, {
+    const response = await fetch(apiUrl(url), {
       method: "POST",
       credentials: "same-origin",
       headers: { "Content-Type": "application/json", Accept: "application/json" },

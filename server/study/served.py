@@ -1,0 +1,96 @@
+"""The studies a process serves besides the default one: each slug's runtime (its policies solved,
+its `studies` row), built from the registry's text on the first request that needs it and rebuilt
+when a draft's text changed. The default study's runtime is startup's (server/app.py)."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from dataclasses import dataclass
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+from sqlalchemy.orm import sessionmaker as SessionMaker
+from starlette.concurrency import run_in_threadpool
+
+from server.db.models import StudyEntry
+from server.study.config import load_config_text
+from server.study.registry import record_study, solver_version
+from server.study.runtime import StudyRuntime, build_runtime, solve_all
+
+log = logging.getLogger(__name__)
+
+# How old a slug's registry read may be: a draft's new text is served within this time.
+CHECK_EVERY_S = 1.0
+
+
+class UnknownStudy(LookupError):
+    """No study of the registry has this slug."""
+
+
+@dataclass
+class _Served:
+    runtime: StudyRuntime | None
+    content_hash: str | None
+    checked_at: float
+
+
+def build_study_runtime(db: Session, slug: str, text: str) -> StudyRuntime:
+    """The runtime of a registry text: validated and solved as a file is at startup, its
+    `studies` row recorded (a ConfigError if a condition is ill-defined on one of its mazes)."""
+    loaded = load_config_text(text, f"{slug}.toml")
+    solutions = solve_all(loaded)
+    study_id = record_study(
+        db,
+        config_id=loaded.config_id,
+        content_hash=loaded.content_hash,
+        config_text=loaded.text,
+        solver_version=solver_version(),
+    )
+    return build_runtime(loaded, solutions, study_id)
+
+
+class ServedStudies:
+    """slug -> runtime for /s/{slug}/… and /api/admin/studies/{slug}/…. Only the registry's
+    content hash is read per request (at most once a second per slug); a slug is solved once
+    per text, one build at a time per slug, in the threadpool."""
+
+    def __init__(self, sessionmaker: SessionMaker[Session]) -> None:
+        self._sessionmaker = sessionmaker
+        self._served: dict[str, _Served] = {}
+        self._locks: dict[str, asyncio.Lock] = {}
+        self.default: StudyRuntime | None = None
+
+    async def runtime(self, slug: str) -> StudyRuntime:
+        """The runtime of `slug`; UnknownStudy when the registry has no such study."""
+        if self.default is not None and slug == self.default.config_id:
+            return self.default
+        hit = self._served.get(slug)
+        if hit is not None and hit.runtime is not None:
+            if time.monotonic() - hit.checked_at < CHECK_EVERY_S:
+                return hit.runtime
+        lock = self._locks.setdefault(slug, asyncio.Lock())
+        async with lock:
+            return await run_in_threadpool(self._refresh, slug)
+
+    def _refresh(self, slug: str) -> StudyRuntime:
+        with self._sessionmaker() as db:
+            row = db.execute(
+                select(StudyEntry.content_hash, StudyEntry.config_text).where(
+                    StudyEntry.slug == slug
+                )
+            ).one_or_none()
+            if row is None:
+                self._served.pop(slug, None)
+                raise UnknownStudy(slug)
+            content_hash, text = row
+            hit = self._served.get(slug)
+            if hit is not None and hit.runtime is not None and hit.content_hash == content_hash:
+                hit.checked_at = time.monotonic()
+                return hit.runtime
+            t0 = time.perf_counter()
+            runtime = build_study_runtime(db, slug, text)
+        log.info("study %s served (solved in %.2f s)", slug, time.perf_counter() - t0)
+        self._served[slug] = _Served(runtime, content_hash, time.monotonic())
+        return runtime
