@@ -7,7 +7,7 @@ import gc
 import hashlib
 import inspect
 import logging
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Sequence
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
@@ -39,7 +39,8 @@ from server.participant.entry_limit import EntryLimiter
 from server.participant.links import Links
 from server.settings import Settings
 from server.study import catalog
-from server.study.config import ConfigError, LoadedConfig, load_config
+from server.study.config import ConfigError, LoadedConfig
+from server.study.files import load_study_files
 from server.study.registry import record_study, solver_version
 from server.study.runtime import StudyRuntime, build_runtime, solve_all
 from server.study.served import ServedStudies
@@ -69,10 +70,8 @@ def telemetry_off() -> dict[str, Any]:
     return {"telemetry": {"tracing": False, "metrics": False, "logs": False}}
 
 
-def startup(services: Services, loaded: LoadedConfig) -> StudyRuntime:
-    """Tables, every policy solved, the studies row and the registry's, the admin credential;
-    the frozen runtime."""
-    dbengine.create_tables(services.engine)
+def file_runtime(services: Services, loaded: LoadedConfig) -> StudyRuntime:
+    """A study file's runtime: every policy solved, its studies row and its registry row."""
     solutions = solve_all(loaded)
     with services.sessionmaker() as db:
         study_id = record_study(
@@ -83,7 +82,19 @@ def startup(services: Services, loaded: LoadedConfig) -> StudyRuntime:
             solver_version=solver_version(),
         )
         catalog.register_file_study(db, loaded)
-    runtime = build_runtime(loaded, solutions, study_id)
+    return build_runtime(loaded, solutions, study_id)
+
+
+def startup(
+    services: Services, loaded: LoadedConfig, others: Sequence[LoadedConfig] = ()
+) -> StudyRuntime:
+    """Tables, every study file solved and registered (the default one and the others of a
+    folder), the admin credential; the default study's frozen runtime."""
+    dbengine.create_tables(services.engine)
+    runtime = file_runtime(services, loaded)
+    for other in others:
+        assert services.served is not None
+        services.served.put(file_runtime(services, other))
     auth.bootstrap_admin(services.sessionmaker, services.settings)
     log.info(
         "study %s (sha256 %s…) ready, database %s",
@@ -185,13 +196,13 @@ def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
 
     freeze_gc: after startup, freeze_startup_objects() (`python -m server` does; tests, which
     make many apps in one process, do not)."""
-    loaded = load_config(settings.study_config)
+    loaded, others = load_study_files(settings.study_config, settings.default_study)
     services = make_services(settings)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
         try:
-            services.started(await run_in_threadpool(startup, services, loaded))
+            services.started(await run_in_threadpool(startup, services, loaded, others))
         except ConfigError as e:  # a condition ill-defined on a maze: only the solve can tell
             log.error("cannot start: %s", e)
             raise

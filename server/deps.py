@@ -64,6 +64,16 @@ class Services:
         if self.served is not None:
             self.served.default = runtime
 
+    def served_check(self, slug: str) -> None:
+        """Solves slug's text now, in this thread (a ConfigError if it cannot be served); an
+        unknown slug is left to the caller's 404."""
+        if self.served is None or slug == self.runtime.config_id:
+            return
+        try:
+            self.served.refresh(slug)
+        except UnknownStudy:
+            return
+
     async def runtime_of(self, slug: str | None) -> StudyRuntime:
         """The runtime of a request's study: the default one without a slug, else the slug's
         (HTTP 404 for an unknown slug, 503 if its text cannot be solved)."""

@@ -50,7 +50,8 @@ class Settings(BaseSettings):
 
     data_dir: Path = ROOT / "data"
     database_url: str = ""  # empty -> sqlite:///<data_dir>/predictability.sqlite3
-    study_config: Path = ROOT / "study_configs" / "paper.toml"
+    study_config: Path = ROOT / "study_configs" / "paper.toml"  # a .toml file or a folder of them
+    default_study: str = ""  # the study.id served at / (a folder's first file when empty)
     admin_password: SecretStr | None = None
     admin_token: SecretStr | None = None
     secret_key: SecretStr | None = None  # unset -> generated once, kept in <data_dir>/secret_key

@@ -7,7 +7,7 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 
 from server.admin import studies_service as service
 from server.admin.auth import AdminDep
@@ -57,8 +57,38 @@ def study_preview(slug: str, services: ServicesDep, principal: AdminDep) -> dict
     return service.study_preview(services.read_sessionmaker, slug)
 
 
+@router.post("/{slug}/duplicate", status_code=201)
+def duplicate_study(
+    slug: str, db: DbDep, principal: AdminDep, body: service.DuplicateIn | None = None
+) -> Any:
+    """Duplicate as draft: 201 {slug, status: "draft", version} with the same text under a new
+    study.id (body {"slug": …}, else the next version: paper-v2 -> paper-v3); 409 if taken."""
+    try:
+        return service.duplicate_study(db, principal.actor, slug, body or service.DuplicateIn())
+    except ConfigError as e:
+        return JSONResponse(service.config_error_body(e), status_code=422)
+
+
+@router.get("/{slug}/config.toml")
+def study_config_file(slug: str, db: ReadDbDep, principal: AdminDep) -> Response:
+    """The study's config text as a download."""
+    name, text = service.config_download(db, slug)
+    return Response(
+        text,
+        media_type="application/toml; charset=utf-8",
+        headers={"Content-Disposition": f'attachment; filename="{name}"'},
+    )
+
+
 def _status_route(action: str) -> None:
-    def handler(slug: str, db: DbDep, services: ServicesDep, principal: AdminDep) -> dict[str, str]:
+    def handler(slug: str, db: DbDep, services: ServicesDep, principal: AdminDep) -> Any:
+        if action == "open":
+            # Solved before it opens: a condition ill-defined on one of its mazes is a 422
+            # now, not an error for its first participant (who then finds it solved).
+            try:
+                services.served_check(slug)
+            except ConfigError as e:
+                return JSONResponse(service.config_error_body(e), status_code=422)
         return service.change_status(db, principal.actor, slug, action, services.study_statuses)
 
     handler.__name__ = f"{action}_study"

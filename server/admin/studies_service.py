@@ -15,12 +15,20 @@ from server.db.models import StudyEntry, StudyStatus
 from server.errors import FieldError, NotFound
 from server.study import catalog
 from server.study.config import ConfigError, LoadedConfig, load_config_text
+from server.study.duplicate import next_slug, with_study_id
 from server.study.preview import preview
 
 # What stands for the file in the errors of a text sent to the API ("config_toml: [mazes.M1] ...").
 CONFIG_NAME = "config_toml"
 # A 200 x 200 maze is about 40 kB of layout.
 MAX_CONFIG_CHARS = 2_000_000  # within the 4 MiB body limit of these routes (middleware.py)
+
+
+class DuplicateIn(BaseModel):
+    """The new draft's study.id; without one, the next version of the original's."""
+
+    model_config = ConfigDict(extra="forbid")
+    slug: Annotated[str | None, Field(min_length=1, max_length=100)] = None
 
 
 class StudyIn(BaseModel):
@@ -121,6 +129,30 @@ def replace_study(db: Session, actor: str, slug: str, body: StudyIn) -> dict[str
         )  # fmt: skip
     db.commit()
     return _short(entry)
+
+
+def duplicate_study(db: Session, actor: str, slug: str, body: DuplicateIn) -> dict[str, Any]:
+    """A new draft with the study's text under a new study.id (any status may be duplicated:
+    a frozen study's change is a new study). 409 for a known new id; 422 if the text's id line
+    cannot be found or the new id is invalid (the loader's error)."""
+    entry = _entry(db, slug)
+    taken = {e.slug for e in catalog.entries(db)} | {st.config_id for st in store.study_rows(db)}
+    new_slug = body.slug or next_slug(entry.slug, taken)
+    try:
+        text = with_study_id(entry.config_text, new_slug)
+    except ValueError as e:
+        raise FieldError("slug", f"{entry.slug}: {e}") from e
+    loaded = load_config_text(text, CONFIG_NAME)
+    new = catalog.add_draft(db, loaded, actor)
+    store.add_audit(db, actor, "study_create", new.slug, f"draft, duplicate of {entry.slug}")
+    db.commit()
+    return _short(new)
+
+
+def config_download(db: Session, slug: str) -> tuple[str, str]:
+    """(file name, text) of a study's config."""
+    entry = _entry(db, slug)
+    return f"{entry.slug}.toml", entry.config_text
 
 
 ACTIONS = {"open": StudyStatus.OPEN, "pause": StudyStatus.PAUSED, "close": StudyStatus.CLOSED}

@@ -62,6 +62,10 @@ class ServedStudies:
         self._locks: dict[str, asyncio.Lock] = {}
         self.default: StudyRuntime | None = None
 
+    def put(self, runtime: StudyRuntime) -> None:
+        """A runtime solved at startup (another file of APP_STUDY_CONFIG's folder)."""
+        self._served[runtime.config_id] = _Served(runtime, runtime.content_hash, time.monotonic())
+
     async def runtime(self, slug: str) -> StudyRuntime:
         """The runtime of `slug`; UnknownStudy when the registry has no such study."""
         if self.default is not None and slug == self.default.config_id:
@@ -72,9 +76,10 @@ class ServedStudies:
                 return hit.runtime
         lock = self._locks.setdefault(slug, asyncio.Lock())
         async with lock:
-            return await run_in_threadpool(self._refresh, slug)
+            return await run_in_threadpool(self.refresh, slug)
 
-    def _refresh(self, slug: str) -> StudyRuntime:
+    def refresh(self, slug: str) -> StudyRuntime:
+        """The slug's runtime, rebuilt if its registry text changed (blocking: a solve)."""
         with self._sessionmaker() as db:
             row = db.execute(
                 select(StudyEntry.content_hash, StudyEntry.config_text).where(

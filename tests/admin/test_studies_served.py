@@ -251,3 +251,43 @@ def test_a_study_runs_to_its_cap_through_its_own_urls(served: FastAPI) -> None:
         manifest = json.loads(zf.read("manifest.json"))
     assert [s["config_id"] for s in manifest["studies"]] == [capped]
     assert manifest["current_study"]["config_id"] == capped
+
+
+def test_duplicate_as_draft_and_download(served: FastAPI) -> None:
+    admin = new_client(served)
+    original = admin.get(f"/api/admin/studies/{SECOND}", headers=BEARER).json()["config_toml"]
+    r = admin.post(f"/api/admin/studies/{SECOND}/duplicate", headers=BEARER)
+    assert r.status_code == 201, r.text
+    assert r.json() == {"slug": "short-second-v2", "status": "draft", "version": 1}
+    copy = admin.get("/api/admin/studies/short-second-v2", headers=BEARER).json()["config_toml"]
+    assert copy == original.replace(f'id = "{SECOND}"', 'id = "short-second-v2"', 1)
+    again = admin.post(f"/api/admin/studies/{SECOND}/duplicate", headers=BEARER)
+    assert again.json()["slug"] == "short-second-v3"
+    named = admin.post(
+        f"/api/admin/studies/{SECOND}/duplicate", headers=BEARER, json={"slug": "wave-2"}
+    )
+    assert named.status_code == 201 and named.json()["slug"] == "wave-2"
+    taken = admin.post(
+        f"/api/admin/studies/{SECOND}/duplicate", headers=BEARER, json={"slug": SECOND}
+    )
+    assert taken.status_code == 409
+    bad = admin.post(f"/api/admin/studies/{SECOND}/duplicate", headers=BEARER, json={"slug": "a b"})
+    assert bad.status_code == 422 and bad.json()["errors"][0]["key"] == "study.id"
+    assert admin.post("/api/admin/studies/nope/duplicate", headers=BEARER).status_code == 404
+    download = admin.get(f"/api/admin/studies/{SECOND}/config.toml", headers=BEARER)
+    assert download.status_code == 200 and download.text == original
+    assert download.headers["content-disposition"] == f'attachment; filename="{SECOND}.toml"'
+
+
+def test_open_solves_first_and_refuses_an_ill_defined_study(served: FastAPI) -> None:
+    admin = new_client(served)
+    hot = variant("short-hot-v1").replace(
+        "[study]", '[conditions.hot]\npolicy = "pred_state"\nsoftmax_tau = 1.0\n\n[study]', 1
+    )
+    hot = hot.replace('"mdp_b", ', '"hot", ', 1)
+    r = admin.post("/api/admin/studies", headers=BEARER, json={"config_toml": hot})
+    assert r.status_code == 201, r.text
+    opened = admin.post("/api/admin/studies/short-hot-v1/open", headers=BEARER)
+    assert opened.status_code == 422, opened.text
+    assert "ill-defined on maze" in opened.json()["message"]
+    assert admin.get("/api/admin/studies/short-hot-v1", headers=BEARER).json()["status"] == "draft"
