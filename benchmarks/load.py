@@ -64,16 +64,24 @@ class Connection:
             self.writer = None
 
     async def post(
-        self, path: str, body: bytes, cookie: str | None, timeout: float = 30.0
+        self,
+        path: str,
+        body: bytes,
+        cookie: str | None,
+        timeout: float = 30.0,
+        cookie_name: str = "pl_session",
     ) -> tuple[int, bytes]:
-        """One request on the kept-alive connection; any failure closes it (reopened next time)."""
+        """One request on the kept-alive connection; any failure closes it (reopened next time).
+        cookie: the session token, sent as `cookie_name` (a study at /s/{slug}/ has its own)."""
         try:
-            return await asyncio.wait_for(self._post(path, body, cookie), timeout)
+            return await asyncio.wait_for(self._post(path, body, cookie, cookie_name), timeout)
         except BaseException:
             await self.close()
             raise
 
-    async def _post(self, path: str, body: bytes, cookie: str | None) -> tuple[int, bytes]:
+    async def _post(
+        self, path: str, body: bytes, cookie: str | None, cookie_name: str
+    ) -> tuple[int, bytes]:
         if self.writer is None:
             await self.open()
         assert self.reader is not None and self.writer is not None
@@ -82,7 +90,7 @@ class Connection:
             f"Content-Type: application/json\r\nContent-Length: {len(body)}\r\n"
         )
         if cookie:
-            head += f"Cookie: pl_session={cookie}\r\n"
+            head += f"Cookie: {cookie_name}={cookie}\r\n"
         self.writer.write(head.encode() + b"\r\n" + body)
         status_line = await self.reader.readline()
         if not status_line:
