@@ -15,14 +15,18 @@ from fastapi.responses import Response, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from server.admin import export, participant_view, pilot, service, sessions
-from server.admin.auth import AdminDep
+from server.admin.auth import AdminDep, require_admin
 from server.analysis import outputs
 from server.clock import utcnow
 from server.deps import DbDep, ReadDbDep, RuntimeDep, ServicesDep
 from server.jsonbody import StrictJsonRoute
 
 router = APIRouter(prefix="/api/admin", tags=["admin"], route_class=StrictJsonRoute)
-study_router = APIRouter(tags=["admin"], route_class=StrictJsonRoute)
+# The admin check runs first (a router dependency is solved before the handler's own): an
+# anonymous request learns nothing about which slugs exist (401, never 404).
+study_router = APIRouter(
+    tags=["admin"], route_class=StrictJsonRoute, dependencies=[Depends(require_admin)]
+)
 STUDY_PREFIXES = ("/api/admin", "/api/admin/studies/{slug}")
 
 MEDIA = {"csv": "text/csv; charset=utf-8", "json": "application/json"}

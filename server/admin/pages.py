@@ -22,7 +22,7 @@ from pydantic import ValidationError
 from server.admin import analysis_page, auth, service, session_pages, store
 from server.admin.auth import AdminDep
 from server.admin.forms import ReturnTo, back, forget_outcome, form_outcome
-from server.deps import DbDep, ReadDbDep, ServicesDep
+from server.deps import DbDep, ReadDbDep, RuntimeDep, ServicesDep
 
 router = APIRouter(prefix="/admin", tags=["admin pages"], include_in_schema=False)
 router.include_router(session_pages.router)
@@ -105,24 +105,41 @@ def logout(request: Request, db: DbDep, principal: AdminDep) -> Response:
     return resp
 
 
+def dashboard_urls(slug: str | None) -> dict[str, str]:
+    """Where a dashboard's page, live parts and API are: the default study's under /admin, a
+    study's under /admin/studies/{slug}/ (its API under /api/admin/studies/{slug})."""
+    if slug is None:
+        return {"page_url": "/admin", "live_url": "/admin/live", "api_base": "/api/admin"}
+    return {
+        "page_url": f"/admin/studies/{slug}/dashboard",
+        "live_url": f"/admin/studies/{slug}/live",
+        "api_base": f"/api/admin/studies/{slug}",
+    }
+
+
 @router.get("", response_class=HTMLResponse)
+@router.get("/studies/{slug}/dashboard", response_class=HTMLResponse)
 def dashboard(
     request: Request,
     db: ReadDbDep,
     services: ServicesDep,
-    principal: AdminDep,
+    principal: AdminDep,  # before the study: anonymous requests learn no slug
+    runtime: RuntimeDep,
     include: Annotated[service.Include | None, Query()] = None,
 ) -> Response:
     """The study at a glance: target and progress, completions over time, totals per status and
-    policy order, the latest sessions (static/admin/dashboard.js refreshes /admin/live)."""
-    data = service.dashboard_data(db, services.runtime, include == "pilot")
+    policy order, the latest sessions (static/admin/dashboard.js refreshes /admin/live); the
+    default study's at /admin, any study's at /admin/studies/{slug}/dashboard."""
+    data = service.dashboard_data(db, runtime, include == "pilot")
     page = services.templates.TemplateResponse(
         request,
         "admin/dashboard.html",
         {
             "data": data,
+            "study": runtime,
             "csrf_token": principal.csrf_token or "",
             "audit": service.audit_rows(db, 20),
+            **dashboard_urls(request.path_params.get("slug")),
             **form_outcome(request, services),
         },
     )
@@ -130,17 +147,21 @@ def dashboard(
 
 
 @router.get("/live", response_class=HTMLResponse)
+@router.get("/studies/{slug}/live", response_class=HTMLResponse)
 def dashboard_live(
     request: Request,
     db: ReadDbDep,
     services: ServicesDep,
-    principal: AdminDep,
+    principal: AdminDep,  # before the study: anonymous requests learn no slug
+    runtime: RuntimeDep,
     include: Annotated[service.Include | None, Query()] = None,
 ) -> Response:
     """The dashboard's live parts as an HTML fragment: the page swaps in only what changed."""
-    data = service.dashboard_data(db, services.runtime, include == "pilot")
+    data = service.dashboard_data(db, runtime, include == "pilot")
     return services.templates.TemplateResponse(
-        request, "admin/_dashboard_live.html", {"data": data}
+        request,
+        "admin/_dashboard_live.html",
+        {"data": data, **dashboard_urls(request.path_params.get("slug"))},
     )
 
 

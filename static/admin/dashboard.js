@@ -21,7 +21,7 @@ if (pilotButton) {
     const out = document.getElementById("pilot-link");
     out.textContent = "…";
     try {
-      const resp = await fetch("/api/admin/pilot-links", {
+      const resp = await fetch(pilotButton.dataset.url || "/api/admin/pilot-links", {
         method: "POST",
         credentials: "same-origin",
         headers: { "X-CSRF-Token": pilotButton.dataset.csrf, Accept: "application/json" },

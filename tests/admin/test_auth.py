@@ -128,7 +128,12 @@ def test_bearer_token_reaches_every_get_route(client: TestClient, admin_app: Fas
     for method, path in admin_routes(admin_app):
         if method != "GET" or (method, path) in PUBLIC_ROUTES:
             continue
-        url = re.sub(r"\{[^}]+\}", values.get(path, sid), path)
+        # A study's copy of a default-study route (/api/admin/studies/{slug}/…) takes the same
+        # values, under the file study's slug.
+        default_path = path.replace("/api/admin/studies/{slug}/", "/api/admin/")
+        url = re.sub(
+            r"\{[^}]+\}", values.get(default_path, sid), path.replace("{slug}", "short-v1")
+        )
         r = client.get(url, headers=BEARER)
         assert r.status_code == 200, f"{path}: {r.status_code} {r.text[:200]}"
 

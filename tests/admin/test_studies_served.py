@@ -23,7 +23,7 @@ from server import simulate
 from server.app import create_app
 from server.participant.availability import REFUSALS
 from server.participant.entry import _arm_counts
-from tests.admin.conftest import BEARER, make_settings, new_client
+from tests.admin.conftest import BEARER, login, make_settings, new_client
 from tests.admin.test_studies_api import variant
 
 SECOND = "short-second-v1"
@@ -291,3 +291,22 @@ def test_open_solves_first_and_refuses_an_ill_defined_study(served: FastAPI) -> 
     assert opened.status_code == 422, opened.text
     assert "ill-defined on maze" in opened.json()["message"]
     assert admin.get("/api/admin/studies/short-hot-v1", headers=BEARER).json()["status"] == "draft"
+
+
+def test_a_studys_dashboard_page(served: FastAPI) -> None:
+    c = new_client(served)
+    login(c)
+    page = c.get(f"/admin/studies/{SECOND}/dashboard")
+    assert page.status_code == 200, page.text
+    assert f"{SECOND} · " in page.text
+    assert f'href="/api/admin/studies/{SECOND}/export/sessions.csv"' in page.text
+    assert f'data-live-src="/admin/studies/{SECOND}/live"' in page.text
+    assert f'data-url="/api/admin/studies/{SECOND}/pilot-links"' in page.text
+    live = c.get(f"/admin/studies/{SECOND}/live")
+    assert (
+        live.status_code == 200 and f"/admin/studies/{SECOND}/dashboard?include=pilot" in live.text
+    )
+    default = c.get("/admin")
+    assert 'href="/api/admin/export/sessions.csv"' in default.text
+    assert served.state.services.runtime.config_id in default.text
+    assert c.get("/admin/studies/nope/dashboard").status_code == 404
