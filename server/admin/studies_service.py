@@ -91,7 +91,7 @@ def study_detail(db: Session, slug: str) -> dict[str, Any]:
     cap = _loaded(entry).config.study.max_participants
     return {
         **summary(entry, counts),
-        "frozen": catalog.is_frozen(db, entry.slug),
+        "frozen": catalog.content_frozen(db, entry),
         "max_participants": cap,
         "completed": catalog.completed_count(db, entry.slug),
         "config_toml": entry.config_text,

@@ -105,7 +105,7 @@ def replace_text(db: Session, entry: StudyEntry, loaded: LoadedConfig) -> None:
 
 
 def check_editable(db: Session, entry: StudyEntry) -> None:
-    if is_frozen(db, entry.slug):
+    if content_frozen(db, entry):
         raise Conflict(
             f"study {entry.slug!r} has a consented participant: its content is frozen "
             "(duplicate it as a draft under a new study.id)"
@@ -173,10 +173,19 @@ def _has_study_rows(db: Session, slug: str) -> bool:
     return bool(db.scalar(q))
 
 
-def is_frozen(db: Session, slug: str) -> bool:
-    """A consented session (pilot ones too: their data was collected under this content)."""
+def is_frozen(db: Session, slug: str, pilots_freeze: bool = True) -> bool:
+    """A consented session (pilot ones too unless pilots_freeze is false)."""
     q = _sessions_of(slug).where(ParticipantSession.consented_at.is_not(None))
+    if not pilots_freeze:
+        q = q.where(ParticipantSession.pilot.is_(False))
     return bool(db.scalar(q))
+
+
+def content_frozen(db: Session, entry: StudyEntry) -> bool:
+    """The freeze rule: a consented session freezes a study's text, except a draft's pilot
+    sessions ("preview as participant"): a draft stays editable, and its pilots' data stays
+    under the content they saw (its own `studies` row, by content hash)."""
+    return is_frozen(db, entry.slug, pilots_freeze=entry.status != StudyStatus.DRAFT)
 
 
 def completed_count(db: Session, slug: str) -> int:

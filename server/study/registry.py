@@ -9,7 +9,7 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from server.db.models import Participant, Study
+from server.db.models import Participant, ParticipantSession, Study
 
 
 class StudyVersionConflict(Exception):
@@ -25,17 +25,27 @@ def solver_version() -> str:
 
 
 def record_study(
-    db: Session, *, config_id: str, content_hash: str, config_text: str, solver_version: str
+    db: Session,
+    *,
+    config_id: str,
+    content_hash: str,
+    config_text: str,
+    solver_version: str,
+    pilots_only_ok: bool = False,
 ) -> int:
-    """The studies row of this config; refuses a changed file under an id that already has data."""
+    """The studies row of this config; refuses a changed file under an id that already has data
+    (pilots_only_ok: data of pilot sessions alone does not count, a draft's previews)."""
     same = db.scalars(select(Study).where(Study.config_id == config_id)).all()
     for study in same:
         if study.content_hash == content_hash:
             return study.id
     for study in same:
-        n = db.scalar(
+        counted = (
             select(func.count()).select_from(Participant).where(Participant.study_id == study.id)
         )
+        if pilots_only_ok:
+            counted = counted.where(Participant.sessions.any(ParticipantSession.pilot.is_(False)))
+        n = db.scalar(counted)
         if n:
             raise StudyVersionConflict(
                 f"study config id {config_id!r} already has {n} participant(s) under different "

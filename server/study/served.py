@@ -47,6 +47,7 @@ def build_study_runtime(db: Session, slug: str, text: str) -> StudyRuntime:
         content_hash=loaded.content_hash,
         config_text=loaded.text,
         solver_version=solver_version(),
+        pilots_only_ok=True,  # a draft's text may change after its previews (docs/studies.md)
     )
     return build_runtime(loaded, solutions, study_id)
 

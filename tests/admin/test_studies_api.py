@@ -68,7 +68,9 @@ def detail(c: TestClient, slug: str) -> dict[str, Any]:
 def consented_session(app: FastAPI, slug: str, *, pilot: bool = False) -> None:
     """A consented session stored under slug, as a per-study URL will make one."""
     with app.state.services.sessionmaker() as db:
-        study = Study(config_id=slug, content_hash="0" * 64, config_text="", solver_version="t")
+        study = Study(
+            config_id=slug, content_hash=uuid.uuid4().hex * 2, config_text="", solver_version="t"
+        )
         participant = Participant(study=study, external_id=f"p-{uuid.uuid4()}")
         db.add(
             ParticipantSession(
@@ -169,9 +171,14 @@ def test_put_replaces_a_draft_never_with_invalid_text(app: FastAPI, c: TestClien
     # The file study is open, not a draft: 409, whatever the text.
     r = c.put("/api/admin/studies/short-v1", headers=BEARER, json={"config_toml": SHORT_TEXT})
     assert r.status_code == 409 and "not a draft" in r.json()["detail"]
-    # A draft with a consented session (a pilot's too) is frozen.
+    # A draft's pilot sessions (preview as participant) do not freeze it ...
     consented_session(app, "short-v2", pilot=True)
+    assert detail(c, "short-v2")["frozen"] is False
     r = c.put("/api/admin/studies/short-v2", headers=BEARER, json={"config_toml": renamed})
+    assert r.status_code == 200, r.text
+    # ... a consented participant's session does.
+    consented_session(app, "short-v2")
+    r = c.put("/api/admin/studies/short-v2", headers=BEARER, json={"config_toml": renamed + "\n"})
     assert r.status_code == 409 and "frozen" in r.json()["detail"]
     assert detail(c, "short-v2")["frozen"] is True
     missing = c.put("/api/admin/studies/nope", headers=BEARER, json={"config_toml": renamed})

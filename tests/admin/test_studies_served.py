@@ -9,6 +9,7 @@ import asyncio
 import csv
 import io
 import json
+import time
 import uuid
 import zipfile
 from collections.abc import Iterator
@@ -18,9 +19,11 @@ import httpx
 import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
+from sqlalchemy import select
 
 from server import simulate
 from server.app import create_app
+from server.db.models import Study
 from server.participant.availability import REFUSALS
 from server.participant.entry import _arm_counts
 from tests.admin.conftest import BEARER, login, make_settings, new_client
@@ -188,13 +191,22 @@ def test_pilot_links_and_drafts(served: FastAPI) -> None:
     assert pilot.post(f"/s/{draft}/api/consent", json={}).status_code == 200
     state = pilot.get(f"/s/{draft}/api/session").json()
     assert state["pilot"] is True
-    # The draft is frozen now (a pilot's data was collected under its text).
-    assert (
-        admin.put(
-            f"/api/admin/studies/{draft}", headers=BEARER, json={"config_toml": variant(draft)}
-        ).status_code
-        == 409
-    )
+    # A preview does not freeze the draft: its new text is served (within a second) to the
+    # next preview; the first preview's session stays stored under the text it saw, and ends
+    # (a preview open during an edit is started again).
+    retitled = variant(draft, title="Retitled draft")
+    r = admin.put(f"/api/admin/studies/{draft}", headers=BEARER, json={"config_toml": retitled})
+    assert r.status_code == 200 and r.json()["version"] == 2, r.text
+    time.sleep(1.1)
+    again = new_client(served)
+    link = admin.post(f"/api/admin/studies/{draft}/pilot-links", headers=BEARER).json()["url"]
+    assert again.get(link).status_code == 200
+    assert again.post(f"/s/{draft}/api/consent", json={}).status_code == 200
+    assert again.get(f"/s/{draft}/api/session").json()["protocol"]["title"] == "Retitled draft"
+    assert pilot.get(f"/s/{draft}/api/session").status_code == 401
+    with served.state.services.read_sessionmaker() as db:
+        rows = db.scalars(select(Study.content_hash).where(Study.config_id == draft)).all()
+    assert len(set(rows)) == 2
     # A link works for its own study only.
     default_link = admin.post("/api/admin/pilot-links", headers=BEARER).json()["url"]
     assert default_link.startswith("/?participant=pilot-")
