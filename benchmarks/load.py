@@ -126,6 +126,8 @@ class Participant:
     steps: list[tuple[int, int, int]]  # (block, maze_position, step) not yet answered
     next_index: int = 0
     endless: bool = False  # the no-op baseline's bodies: the same step forever
+    path: str = "/api/predictions"  # a study at /s/{slug}/ has its API below that prefix
+    cookie_name: str = "pl_session"  # ... and its own cookie name
 
     def next_body(self, rng: random.Random) -> bytes | None:
         if self.next_index >= len(self.steps):
@@ -305,8 +307,13 @@ async def closed_loop(
                 if pool is None:
                     status, _ = await conn.post("/healthz", body, None, timeout=10)
                 else:
-                    token = participant.token
-                    status, _ = await conn.post("/api/predictions", body, token, timeout=10)
+                    status, _ = await conn.post(
+                        participant.path,
+                        body,
+                        participant.token,
+                        timeout=10,
+                        cookie_name=participant.cookie_name,
+                    )
             except NETWORK_ERRORS:
                 status = 0
             t1 = time.perf_counter()

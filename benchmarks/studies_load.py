@@ -36,31 +36,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.load import (  # noqa: E402
-    NETWORK_ERRORS,
-    Connection,
-    Participant,
-    Result,
-    drain,
-    median,
-)
+from benchmarks.load import Participant, Result, closed_loop, drain, median  # noqa: E402
 
 PAPER = ROOT / "study_configs" / "paper.toml"
 SLUGS = tuple(f"bench-{i}" for i in range(1, 6))
-
-
-@dataclass
-class StudyParticipant:
-    slug: str
-    inner: Participant
-
-    @property
-    def path(self) -> str:
-        return f"/s/{self.slug}/api/predictions"
-
-    @property
-    def cookie_name(self) -> str:
-        return f"pl_session_{self.slug}"
 
 
 def study_folder(tmp: Path) -> Path:
@@ -77,14 +56,14 @@ def study_folder(tmp: Path) -> Path:
 
 async def enter_all(
     base_url: str, slugs: list[str], prefix: str
-) -> tuple[list[StudyParticipant], float]:
+) -> tuple[list[Participant], float]:
     """One participant per slug in `slugs` (GET page, consent, state), 8 at a time: the
     participants and the seconds it took."""
     limits = httpx.Limits(max_connections=8)
     async with httpx.AsyncClient(base_url=base_url, timeout=300, limits=limits) as client:
         semaphore = asyncio.Semaphore(8)
 
-        async def one(i: int, slug: str) -> StudyParticipant:
+        async def one(i: int, slug: str) -> Participant:
             async with semaphore:
                 base = f"/s/{slug}"
                 entry = await client.get(f"{base}/", params={"participant": f"{prefix}-{i}"})
@@ -107,51 +86,13 @@ async def enter_all(
                     for t in state["trials"]
                     for s in range(t.get("steps", len(t["actions"])))
                 ]
-                return StudyParticipant(slug, Participant(token, steps))
+                return Participant(
+                    token, steps, path=f"{base}/api/predictions", cookie_name=f"pl_session_{slug}"
+                )
 
         t0 = time.perf_counter()
         people = await asyncio.gather(*(one(i, s) for i, s in enumerate(slugs)))
         return list(people), time.perf_counter() - t0
-
-
-async def predictions(
-    port: int, connections: int, duration_s: float, pool: list[StudyParticipant], seed: int
-) -> Result:
-    """`connections` connections sending predictions back to back, each to its participant's
-    study (the pool's participants taken in turn)."""
-    result = Result()
-    rng = random.Random(seed)
-    warmup_end = time.perf_counter() + 0.5
-    end = warmup_end + duration_s
-    pool_iter = iter(pool)
-
-    async def run() -> None:
-        conn = Connection(port)
-        who = next(pool_iter, None)
-        while who is not None and time.perf_counter() < end:
-            body = who.inner.next_body(rng)
-            if body is None:
-                who = next(pool_iter, None)
-                continue
-            t0 = time.perf_counter()
-            try:
-                status, _ = await conn.post(
-                    who.path, body, who.inner.token, timeout=10, cookie_name=who.cookie_name
-                )
-            except NETWORK_ERRORS:
-                status = 0
-            t1 = time.perf_counter()
-            if t0 >= warmup_end and t1 <= end:
-                if status == 200:
-                    result.acked += 1
-                    result.latencies_ms.append((t1 - t0) * 1000)
-                else:
-                    result.errors += 1
-        await conn.close()
-
-    await asyncio.gather(*(run() for _ in range(connections)))
-    result.elapsed_s = duration_s
-    return result
 
 
 @dataclass
@@ -168,14 +109,14 @@ async def one_layout(
     people, took = await enter_all(base_url, slugs, prefix)
     entries_per_s = len(people) / took
     # Enough participants for a generous 2,500 predictions/s over the phase.
-    steps_each = max(1, len(people[0].inner.steps))
+    steps_each = max(1, len(people[0].steps))
     need = max(0, int(2500 * (args.duration + 1) / steps_each) + args.connections - len(people))
     more, _ = await enter_all(
         base_url, [SLUGS[i % n_studies] for i in range(need)], f"{prefix}-pool"
     )
     pool = people + more
     random.Random(seed).shuffle(pool)
-    result = await predictions(port, args.connections, args.duration, pool, seed)
+    result = await closed_loop(port, args.connections, args.duration, pool, seed)
     await drain(base_url)
     return LayoutRun(entries_per_s, result)
 

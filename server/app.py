@@ -41,9 +41,8 @@ from server.settings import Settings
 from server.study import catalog
 from server.study.config import ConfigError, LoadedConfig
 from server.study.files import load_study_files
-from server.study.registry import record_study, solver_version
-from server.study.runtime import StudyRuntime, build_runtime, solve_all
-from server.study.served import ServedStudies
+from server.study.runtime import StudyRuntime
+from server.study.served import ServedStudies, solved_runtime
 
 log = logging.getLogger(__name__)
 
@@ -71,18 +70,11 @@ def telemetry_off() -> dict[str, Any]:
 
 
 def file_runtime(services: Services, loaded: LoadedConfig) -> StudyRuntime:
-    """A study file's runtime: every policy solved, its studies row and its registry row."""
-    solutions = solve_all(loaded)
+    """A study file's runtime (solved, its studies row) and its registry row."""
     with services.sessionmaker() as db:
-        study_id = record_study(
-            db,
-            config_id=loaded.config_id,
-            content_hash=loaded.content_hash,
-            config_text=loaded.text,
-            solver_version=solver_version(),
-        )
+        runtime = solved_runtime(db, loaded)
         catalog.register_file_study(db, loaded)
-    return build_runtime(loaded, solutions, study_id)
+    return runtime
 
 
 def startup(

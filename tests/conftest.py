@@ -14,6 +14,7 @@ import subprocess
 import tempfile
 import uuid
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -153,9 +154,9 @@ def postgres_url(postgres_server: PostgresServer) -> str:
     return postgres_server.url("pl_test")
 
 
-@pytest.fixture
-def postgres_db_url(postgres_server: PostgresServer) -> Iterator[str]:
-    """A new, empty database for this test only, dropped afterwards."""
+@contextmanager
+def fresh_database(postgres_server: PostgresServer) -> Iterator[str]:
+    """The URL of a new, empty database, dropped afterwards."""
     name = f"t_{uuid.uuid4().hex[:16]}"
     postgres_server.admin(f'CREATE DATABASE "{name}"')
     try:
@@ -165,9 +166,30 @@ def postgres_db_url(postgres_server: PostgresServer) -> Iterator[str]:
 
 
 @pytest.fixture
+def postgres_db_url(postgres_server: PostgresServer) -> Iterator[str]:
+    """A new, empty database for this test only, dropped afterwards."""
+    with fresh_database(postgres_server) as url:
+        yield url
+
+
+@pytest.fixture
 def sqlite_url(tmp_path: Path) -> str:
     """A SQLite file of this test only (the server sets WAL + synchronous=FULL on connect)."""
     return f"sqlite:///{tmp_path / 'study.db'}"
+
+
+@pytest.fixture(
+    scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)]
+)
+def module_database_url(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[str]:
+    """database_url for a module that shares one app across its tests: one per backend."""
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path_factory.mktemp('module-db') / 'study.db'}"
+        return
+    with fresh_database(request.getfixturevalue("postgres_server")) as url:
+        yield url
 
 
 @pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])

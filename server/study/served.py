@@ -14,8 +14,8 @@ from sqlalchemy.orm import Session
 from sqlalchemy.orm import sessionmaker as SessionMaker
 from starlette.concurrency import run_in_threadpool
 
-from server.db.models import StudyEntry
-from server.study.config import load_config_text
+from server.db.models import StudyEntry, StudyStatus
+from server.study.config import LoadedConfig, load_config_text
 from server.study.registry import record_study, solver_version
 from server.study.runtime import StudyRuntime, build_runtime, solve_all
 
@@ -36,10 +36,10 @@ class _Served:
     checked_at: float
 
 
-def build_study_runtime(db: Session, slug: str, text: str) -> StudyRuntime:
-    """The runtime of a registry text: validated and solved as a file is at startup, its
-    `studies` row recorded (a ConfigError if a condition is ill-defined on one of its mazes)."""
-    loaded = load_config_text(text, f"{slug}.toml")
+def solved_runtime(db: Session, loaded: LoadedConfig, *, draft: bool = False) -> StudyRuntime:
+    """A study's runtime: every policy solved (a ConfigError if a condition is ill-defined on
+    one of its mazes), its `studies` row recorded. draft: a text that may change after its
+    previews (pilot-only data does not pin it, docs/studies.md "The freeze rule")."""
     solutions = solve_all(loaded)
     study_id = record_study(
         db,
@@ -47,7 +47,7 @@ def build_study_runtime(db: Session, slug: str, text: str) -> StudyRuntime:
         content_hash=loaded.content_hash,
         config_text=loaded.text,
         solver_version=solver_version(),
-        pilots_only_ok=True,  # a draft's text may change after its previews (docs/studies.md)
+        pilots_only_ok=draft,
     )
     return build_runtime(loaded, solutions, study_id)
 
@@ -83,20 +83,21 @@ class ServedStudies:
         """The slug's runtime, rebuilt if its registry text changed (blocking: a solve)."""
         with self._sessionmaker() as db:
             row = db.execute(
-                select(StudyEntry.content_hash, StudyEntry.config_text).where(
+                select(StudyEntry.content_hash, StudyEntry.status, StudyEntry.config_text).where(
                     StudyEntry.slug == slug
                 )
             ).one_or_none()
             if row is None:
                 self._served.pop(slug, None)
                 raise UnknownStudy(slug)
-            content_hash, text = row
+            content_hash, status, text = row
             hit = self._served.get(slug)
             if hit is not None and hit.runtime is not None and hit.content_hash == content_hash:
                 hit.checked_at = time.monotonic()
                 return hit.runtime
             t0 = time.perf_counter()
-            runtime = build_study_runtime(db, slug, text)
+            loaded = load_config_text(text, f"{slug}.toml")
+            runtime = solved_runtime(db, loaded, draft=status == StudyStatus.DRAFT)
         log.info("study %s served (solved in %.2f s)", slug, time.perf_counter() - t0)
         self._served[slug] = _Served(runtime, content_hash, time.monotonic())
         return runtime

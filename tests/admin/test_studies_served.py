@@ -33,10 +33,10 @@ SECOND = "short-second-v1"
 
 
 @pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory, database_url: str) -> Iterator[FastAPI]:
+def served(tmp_path_factory: pytest.TempPathFactory, module_database_url: str) -> Iterator[FastAPI]:
     """The default study (short.toml) and a second one made in the admin and opened."""
     tmp = tmp_path_factory.mktemp("served")
-    app = create_app(make_settings(tmp, database_url=database_url))
+    app = create_app(make_settings(tmp, database_url=module_database_url))
     with TestClient(app) as admin:
         text = variant(SECOND, title="The second study")
         r = admin.post("/api/admin/studies", headers=BEARER, json={"config_toml": text})
@@ -44,25 +44,6 @@ def served(tmp_path_factory: pytest.TempPathFactory, database_url: str) -> Itera
         r = admin.post(f"/api/admin/studies/{SECOND}/open", headers=BEARER)
         assert r.json() == {"status": "open"}
         yield app
-
-
-@pytest.fixture(
-    scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)]
-)
-def database_url(
-    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[str]:
-    """This module's own database per backend: its app is shared by the module's tests."""
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path_factory.mktemp('served-db') / 'study.db'}"
-        return
-    server = request.getfixturevalue("postgres_server")
-    name = f"t_served_{uuid.uuid4().hex[:12]}"
-    server.admin(f'CREATE DATABASE "{name}"')
-    try:
-        yield server.url(name)
-    finally:
-        server.admin(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
 def sessions_csv(c: TestClient, path: str) -> list[dict[str, str]]:
