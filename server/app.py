@@ -23,6 +23,7 @@ from starlette.concurrency import run_in_threadpool
 from server import health, middleware
 from server.admin import api as admin_api
 from server.admin import auth
+from server.admin import jobs as admin_jobs
 from server.admin import pages as admin_pages
 from server.admin import studies as admin_studies
 from server.admin.throttle import make_throttles
@@ -40,6 +41,7 @@ from server.participant.links import Links
 from server.settings import Settings
 from server.study import catalog
 from server.study.config import ConfigError, LoadedConfig, load_config
+from server.study.jobs import SolveRunner
 from server.study.registry import record_study, solver_version
 from server.study.runtime import StudyRuntime, build_runtime, solve_all
 
@@ -173,6 +175,7 @@ def make_services(settings: Settings) -> Services:
         token_throttle=token_throttle,
         links=Links(settings.secret_key.get_secret_value() if settings.secret_key else ""),
         entry_limiter=EntryLimiter(settings.entry_rate),
+        solve_runner=SolveRunner(write_sessions, workers=settings.solve_workers),
     )
 
 
@@ -198,6 +201,7 @@ def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
             yield
         finally:
             await run_in_threadpool(services.writer.stop)
+            await run_in_threadpool(services.solve_runner.stop)
             services.engine.dispose()
 
     app = FastAPI(
@@ -216,6 +220,7 @@ def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
     app.include_router(admin_pages.router)
     app.include_router(admin_api.router)
     app.include_router(admin_studies.router)
+    app.include_router(admin_jobs.router)
     app.include_router(health.router)
     middleware.install(app, debug=settings.debug, trusted_proxies=settings.trusted_proxy_list)
     return app

@@ -25,6 +25,7 @@ from server.participant.entry_limit import EntryLimiter
 from server.participant.links import Links
 from server.settings import Settings
 from server.study.catalog import StatusCache
+from server.study.jobs import SolveRunner
 from server.study.runtime import StudyRuntime
 
 
@@ -44,6 +45,7 @@ class Services:
     token_throttle: Throttle  # failed bearer tokens per address
     links: Links  # the entry and pilot tokens (server/participant/links.py)
     entry_limiter: EntryLimiter
+    solve_runner: SolveRunner  # the solve jobs this process runs (server/study/jobs.py)
     analysis_cache: AnalysisCache = field(default_factory=AnalysisCache)
     study_statuses: StatusCache = field(default_factory=StatusCache)  # registry status, ~1 s old
     _runtime: StudyRuntime | None = field(default=None, repr=False)

@@ -74,6 +74,11 @@ class Settings(BaseSettings):
     header_timeout_s: Annotated[float, Field(gt=0, le=600)] = 10.0
     # An idle keep-alive connection is closed after this many seconds (uvicorn's own).
     keep_alive_timeout_s: Annotated[int, Field(ge=1, le=600)] = 5
+    # Solve jobs (docs/studies.md, "Solve jobs"): solves at once per process, and the largest
+    # study a job takes, in cells x conditions summed over its mazes (a 200 x 200 maze under the
+    # paper's 6 test conditions is 240,000).
+    solve_workers: Annotated[int, Field(ge=1, le=2)] = 1
+    solve_max_cells: Annotated[int, Field(ge=1)] = 2_000_000
 
     @model_validator(mode="after")
     def _fill_and_check(self) -> Settings:

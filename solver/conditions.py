@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -293,6 +293,7 @@ def solve_conditions(
     grid: Grid,
     conditions: Sequence[Condition],
     options: Mapping[str, Any] | None = None,
+    on_stage: Callable[[str, tuple[str, ...]], None] | None = None,
 ) -> dict[tuple[str, str], PolicySolution]:
     """{(condition name, solver key): solution} of every condition on one grid.
 
@@ -301,7 +302,9 @@ def solve_conditions(
     them. Conditions with the same resulting options share one model and one task solve (one
     iter_solutions run); a solver key two conditions share is solved once. Keys come in condition
     order, then solver-key order. IllDefinedProblemError and NotConvergedError name the
-    condition(s) and the grid.
+    condition(s) and the grid. on_stage, when given, is called as each stage starts
+    (iter_solutions): ("model", ()), ("task", ()) once per group of options, then (solver key,
+    names of the conditions behind it) for each solver key.
     """
     names = [c.name for c in conditions]
     twice = [n for i, n in enumerate(names) if n in names[:i]]
@@ -318,7 +321,8 @@ def solve_conditions(
         for c in members:
             for k in c.solver_keys(grid.kind):
                 owners.setdefault(k, []).append(c.name)
-        runs = iter_solutions(grid, list(owners), **dict(opts_key))
+        stage = None if on_stage is None else _stage_hook(on_stage, owners)
+        runs = iter_solutions(grid, list(owners), on_stage=stage, **dict(opts_key))
         for k, names in owners.items():
             try:
                 _, sol = next(runs)
@@ -329,6 +333,13 @@ def solve_conditions(
             for n in names:
                 solved[(n, k)] = sol
     return {(c.name, k): solved[(c.name, k)] for c in conditions for k in c.solver_keys(grid.kind)}
+
+
+def _stage_hook(
+    on_stage: Callable[[str, tuple[str, ...]], None], owners: Mapping[str, list[str]]
+) -> Callable[[str], None]:
+    """iter_solutions' stage names -> (stage, the conditions behind it; () for model and task)."""
+    return lambda stage: on_stage(stage, tuple(owners.get(stage, ())))
 
 
 def condition_rows(

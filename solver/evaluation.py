@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import cache, cached_property
 
@@ -290,14 +290,25 @@ def iter_solutions(
     gamma: float | None = None,
     softmax_tau: float | None = None,
     mix_lambda: float | None = None,
+    on_stage: Callable[[str], None] | None = None,
 ) -> Iterator[tuple[str, PolicySolution]]:
     """(policy, solution) of each policy in turn, on one model and one task solve; an error raised
-    while a policy is being solved surfaces at its turn, so callers can say which it was."""
+    while a policy is being solved surfaces at its turn, so callers can say which it was.
+
+    on_stage, when given, is called as each stage starts: "model", "task", then each policy's
+    name (its turn: the policy and its evaluation). A caller's progress report; an exception it
+    raises stops the solve. Unused, it costs nothing."""
     if not epsilon > 0.0:
         raise ValueError(f"epsilon must be > 0, got {epsilon}")
+    if on_stage is not None:
+        on_stage("model")
     model = build_model(grid, p_slip=p_slip, gamma=gamma)
+    if on_stage is not None:
+        on_stage("task")
     task = solve_values(model.mdp, epsilon=epsilon)
     for i, policy in enumerate(policies):
+        if on_stage is not None:
+            on_stage(policy)
         arrays = compute_policy(
             model.mdp,
             policy,
@@ -322,8 +333,10 @@ def solve_policies(
     gamma: float | None = None,
     softmax_tau: float | None = None,
     mix_lambda: float | None = None,
+    on_stage: Callable[[str], None] | None = None,
 ) -> dict[str, PolicySolution]:
-    """solve_policy for several policies of one grid, building the model and task solve once."""
+    """solve_policy for several policies of one grid, building the model and task solve once
+    (on_stage: as iter_solutions)."""
     return dict(
         iter_solutions(
             grid,
@@ -333,6 +346,7 @@ def solve_policies(
             gamma=gamma,
             softmax_tau=softmax_tau,
             mix_lambda=mix_lambda,
+            on_stage=on_stage,
         )
     )
 

@@ -382,3 +382,37 @@ class AuthLockout(Base):
     scope: Mapped[str] = mapped_column(String(20), primary_key=True)
     address: Mapped[str] = mapped_column(String(100), primary_key=True)
     until: Mapped[float] = mapped_column(Float)
+
+
+class SolveJobStatus(StrEnum):
+    """A solve job's status (docs/studies.md, "Solve jobs"): queued -> running -> done | failed."""
+
+    QUEUED = "queued"
+    RUNNING = "running"
+    DONE = "done"
+    FAILED = "failed"
+
+
+class SolveJob(Base):
+    """A study's text solved off the request path (server/study/jobs.py): its status, progress and
+    result live here, so that every worker process sees a job any one of them runs."""
+
+    __tablename__ = "solve_jobs"
+    __table_args__ = (Index("ix_solve_jobs_status_updated", "status", "updated_at"),)
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)  # uuid4 hex
+    slug: Mapped[str] = mapped_column(String(100))
+    content_hash: Mapped[str] = mapped_column(String(64))  # of the text that was solved
+    solver_version: Mapped[str] = mapped_column(String(40))
+    # "slug:content_hash:solver_version" while queued, running or done, NULL once failed: UNIQUE,
+    # so two workers asked at once start one solve (several NULLs are allowed everywhere).
+    live_key: Mapped[str | None] = mapped_column(String(250), unique=True)
+    status: Mapped[str] = mapped_column(String(10))  # SolveJobStatus
+    progress: Mapped[float] = mapped_column(Float, default=0.0)  # 0.0 .. 1.0
+    message: Mapped[str] = mapped_column(Text, default="")
+    error: Mapped[str | None] = mapped_column(Text)
+    result: Mapped[str | None] = mapped_column(Text, deferred=True)  # the preview.json body
+    owner: Mapped[str] = mapped_column(String(100))  # the process running it: host:pid:nonce
+    heartbeat: Mapped[float] = mapped_column(Float)  # epoch seconds, renewed by its process
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -134,28 +134,72 @@ def solution_key(condition: str, solver_key: str) -> str:
     return condition
 
 
-def solve_all(loaded: LoadedConfig) -> dict[tuple[str, str], PolicySolution]:
+# A stage of solve_all as it starts: (maze, keys), keys the (maze, key) pairs it solves, () for
+# building the maze's model and solving its task MDP.
+StageHook = Callable[[str, tuple[str, ...]], None]
+
+
+def planned_pairs(loaded: LoadedConfig) -> list[tuple[str, str]]:
+    """The (maze, key) pairs solve_all returns, in its order, without solving anything."""
+    study = loaded.config.study
+    pairs = [
+        (maze, solution_key(c.name, k))
+        for maze in study.test_mazes
+        for c in loaded.conditions
+        for k in c.solver_keys(loaded.kind)
+    ]
+    if study.practice.enabled and (study.practice.maze, study.practice.policy) not in pairs:
+        pairs.append((study.practice.maze, study.practice.policy))
+    return pairs
+
+
+def solve_all(
+    loaded: LoadedConfig, on_stage: StageHook | None = None
+) -> dict[tuple[str, str], PolicySolution]:
     """Every (maze, key) a session can draw, solved once at startup (never on a request): one
     solve_conditions call per test grid, so each grid's model and task are built once per set of
-    options. A condition that is ill-defined on a maze stops the start (ConfigError)."""
+    options. A condition that is ill-defined on a maze stops the start (ConfigError).
+    on_stage (a solve job's progress, server/study/jobs.py) is called as each stage starts."""
     study = loaded.config.study
     out: dict[tuple[str, str], PolicySolution] = {}
     t0 = time.perf_counter()
     for maze in study.test_mazes:
         grid = loaded.grids[maze]
-        solved = _solve_conditions(loaded, grid)
+        solved = _solve_conditions(loaded, grid, _maze_hook(on_stage, maze))
         out.update(((maze, solution_key(c, k)), sol) for (c, k), sol in solved.items())
     if study.practice.enabled:
         p = study.practice
-        practice = solve_policies(loaded.grids[p.maze], [p.policy], **loaded.solve_options)
+        hook = None
+        if on_stage is not None:
+            hook = _practice_hook(on_stage, p.maze, p.policy)
+        practice = solve_policies(
+            loaded.grids[p.maze], [p.policy], on_stage=hook, **loaded.solve_options
+        )
         out[(p.maze, p.policy)] = practice[p.policy]
     log.info("solved %d (maze, policy) pairs in %.2f s", len(out), time.perf_counter() - t0)
     return out
 
 
-def _solve_conditions(loaded: LoadedConfig, grid: Grid) -> dict[tuple[str, str], PolicySolution]:
+def _maze_hook(
+    on_stage: StageHook | None, maze: str
+) -> Callable[[str, tuple[str, ...]], None] | None:
+    """solve_conditions' stages (solver key, conditions) -> (maze, the runtime keys)."""
+    if on_stage is None:
+        return None
+    return lambda stage, names: on_stage(maze, tuple(solution_key(n, stage) for n in names))
+
+
+def _practice_hook(on_stage: StageHook, maze: str, policy: str) -> Callable[[str], None]:
+    return lambda stage: on_stage(maze, (policy,) if stage == policy else ())
+
+
+def _solve_conditions(
+    loaded: LoadedConfig,
+    grid: Grid,
+    on_stage: Callable[[str, tuple[str, ...]], None] | None = None,
+) -> dict[tuple[str, str], PolicySolution]:
     try:
-        return solve_conditions(grid, loaded.conditions, loaded.solve_options)
+        return solve_conditions(grid, loaded.conditions, loaded.solve_options, on_stage)
     except (IllDefinedProblemError, NotConvergedError):
         pass
     # Which condition: each alone (only on this failure path, so the shared solves stay shared).
