@@ -269,10 +269,13 @@ def start_solve(
         with sessionmaker() as db:
             live = store.live_job(db, key)
             if live is not None:
-                live = _fresh(sessionmaker, live)
-                if live.status != SolveJobStatus.FAILED:
-                    return False, job_body(live)
-            runner.reserve()
+                db.expunge(live)
+        if live is not None:  # (the session is closed first: SQLite has one write lock)
+            live = _fresh(sessionmaker, live)
+            if live.status != SolveJobStatus.FAILED:
+                return False, job_body(live)
+        runner.reserve()
+        with sessionmaker() as db:
             job = SolveJob(
                 id=uuid.uuid4().hex,
                 slug=slug,
