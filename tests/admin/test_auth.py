@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import time
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
@@ -68,6 +69,9 @@ def test_every_admin_route_refuses_anonymous_and_participant(
         "/api/admin/studies/{slug}",
         "/api/admin/studies/{slug}/preview.json",
         "/api/admin/studies/{slug}/pause",
+        "/api/admin/studies/{slug}/solve",
+        "/api/admin/jobs/{job}",
+        "/api/admin/jobs/{job}/result.json",
     } <= paths
     assert {("PUT", "/api/admin/studies/{slug}"), ("DELETE", "/api/admin/studies/{slug}")} <= set(
         routes
@@ -113,13 +117,29 @@ def test_every_admin_route_refuses_anonymous_and_participant(
         )
 
 
+def solved_job(client: TestClient) -> str:
+    """A done solve job of the file study (its result exists)."""
+    r = client.post("/api/admin/studies/short-v1/solve", headers=BEARER)
+    assert r.status_code == 202, r.text
+    deadline = time.monotonic() + 60
+    while (
+        client.get(f"/api/admin/jobs/{r.json()['job']}", headers=BEARER).json()["status"] != "done"
+    ):
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    return str(r.json()["job"])
+
+
 def test_bearer_token_reaches_every_get_route(client: TestClient, admin_app: FastAPI) -> None:
     # Path parameters get real values: a session that exists, a table and a figure that do.
     participant = new_client(admin_app)
     assert participant.get("/", params={"participant": "walker"}).status_code == 200
     assert participant.post("/api/consent", json={}).status_code == 200  # the session's start
     sid = client.get("/api/admin/status.json", headers=BEARER).json()["sessions"][0]["session_id"]
+    job = solved_job(client)
     values = {
+        "/api/admin/jobs/{job}": job,
+        "/api/admin/jobs/{job}/result.json": job,
         "/api/admin/analysis/tables/{name}.csv": "table1",
         "/api/admin/analysis/figures/{name}.svg": "questionnaire",
         "/api/admin/studies/{slug}": "short-v1",
