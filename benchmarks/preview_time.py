@@ -3,6 +3,7 @@ every maze x condition solved, side by side with what it is built on, the startu
 
     .venv/bin/python benchmarks/preview_time.py              # medians of 5
     .venv/bin/python benchmarks/preview_time.py --runs 9 --config study_configs/short.toml
+    .venv/bin/python benchmarks/preview_time.py --side 200   # the large maze as a job (default)
 
 "warm": in one process whose solver kernels are compiled (numba's cache in .cache/ loaded) and
 which solved once before; every run solves again (the preview keeps no result). "cold": a new
@@ -10,11 +11,20 @@ Python process each run, from the first import to the preview's dict: imports, t
 from numba's cache (scripts/warm_solver_cache.py fills it), the solve. The route row is the real
 app (create_app, its lifespan, SQLite) driven in-process with the admin token: the stored text
 read, validated, solved and sent as JSON. Medians of the runs; a shared 2-core machine.
+
+The large maze: short.toml with its maze S1 replaced by a generated SIDE x SIDE layout
+(benchmarks/maze_families.py `random_rooms`, seed 0: 30% independent walls cut to the largest open
+component, 20% of the floor slippery, the goal the open cell nearest the bottom right, the start
+the one nearest the top left), under the short study's conditions (mdp_s, mdp_b x 4 orderings,
+pred_action: 6 pairs on S1, 13 in all). Its row is a solve job through the real routes: POST
+/api/admin/studies/{slug}/solve, then GET /api/admin/jobs/{job} every 20 ms until done (each run
+under a new title, so a new text and a new job), beside preview() of the same text in-process.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import subprocess
 import sys
@@ -24,8 +34,11 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.maze_families import random_rooms  # noqa: E402
 from server.app import create_app  # noqa: E402
 from server.settings import ROOT, Settings  # noqa: E402
 from server.study.config import load_config  # noqa: E402
@@ -33,6 +46,7 @@ from server.study.preview import preview  # noqa: E402
 from server.study.runtime import solve_all  # noqa: E402
 
 PAPER = ROOT / "study_configs" / "paper.toml"
+SHORT = ROOT / "study_configs" / "short.toml"
 TOKEN = "benchmark-token-7f3a9c1e"
 
 COLD = """
@@ -97,10 +111,79 @@ def route_ms(config: Path, runs: int) -> tuple[float, int]:
             return median_ms(get, runs), size
 
 
+def large_layout(side: int) -> str:
+    """The generated SIDE x SIDE maze (see the module's docstring) as a layout string."""
+    maze = random_rooms(side, np.random.default_rng(0))
+    grid = np.where(maze.open, np.where(maze.slippery, "~", "."), "#")
+    grid[maze.goal] = "G"
+    cells = np.flatnonzero(maze.open & ~maze.goal)
+    r, c = np.unravel_index(cells, maze.open.shape)
+    grid.flat[cells[np.argmin(r + c)]] = "S"
+    return "\n".join("".join(row) for row in grid)
+
+
+def large_text(side: int, run: int) -> str:
+    text = SHORT.read_text(encoding="utf-8")
+    start = text.index("[mazes.S1]")
+    a = text.index('"""', start) + 3
+    b = text.index('"""', a)
+    text = text[:a] + "\n" + large_layout(side) + "\n" + text[b:]
+    text = text.replace('id = "short-v1"', f'id = "large-{side}-r{run}"', 1)
+    return text.replace('title = "Predict', f'title = "Run {run}: predict', 1)
+
+
+def large_job(side: int, runs: int) -> tuple[float, float, list[int], int]:
+    """(median s from POST to done, median preview() s of the text, progress updates seen per
+    run, result bytes) of the generated maze solved as a job."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from fastapi.testclient import TestClient
+    from server.study.config import load_config_text
+
+    direct = median_ms(lambda: preview(load_config_text(large_text(side, 0), "l.toml")), runs)
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = Settings(
+            data_dir=Path(tmp),
+            database_url=f"sqlite:///{Path(tmp) / 'jobs.sqlite3'}",
+            study_config=SHORT,
+            admin_password="benchmark-password-1b2c",
+            admin_token=TOKEN,
+            debug=True,
+        )
+        headers = {"Authorization": f"Bearer {TOKEN}"}
+        times: list[float] = []
+        updates: list[int] = []
+        size = 0
+        with TestClient(create_app(settings)) as c:
+            for run in range(1, runs + 1):
+                r = c.post("/api/admin/studies", headers=headers,
+                           json={"config_toml": large_text(side, run)})  # fmt: skip
+                assert r.status_code == 201, r.text
+                slug = r.json()["slug"]
+                t0 = time.perf_counter()
+                r = c.post(f"/api/admin/studies/{slug}/solve", headers=headers)
+                assert r.status_code == 202, r.text
+                seen: set[tuple[float, str]] = set()
+                while True:
+                    body = c.get(f"/api/admin/jobs/{r.json()['job']}", headers=headers).json()
+                    if body["status"] in ("done", "failed"):
+                        break
+                    seen.add((body["progress"], body["message"]))
+                    time.sleep(0.02)
+                times.append(time.perf_counter() - t0)
+                assert body["status"] == "done", body
+                updates.append(len(seen))
+                result = c.get(body["result"], headers=headers)
+                size = len(result.content)
+                assert json.loads(result.content)["mazes"]["S1"]["layout"][0] == "#" * side
+    return statistics.median(times), direct / 1000, updates, size
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--config", type=Path, default=PAPER)
     ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--side", type=int, default=200, help="the large maze's side (0: skip it)")
     args = ap.parse_args()
     loaded = load_config(args.config)
     n = len(solve_all(loaded))  # compiles / loads the kernels: every later run is warm
@@ -116,6 +199,14 @@ def main() -> None:
     print(f"{'GET preview.json (the route)':34} {route:9.0f} {'':>9}   {size / 1024:.0f} KiB")
     print(f"ratio preview/solve_all warm: {warm / base_warm:.2f}; route/solve_all: "
           f"{route / base_warm:.2f}")  # fmt: skip
+    if args.side:
+        job_s, direct_s, updates, size = large_job(args.side, args.runs)
+        print(f"\n{args.side} x {args.side} maze (13 pairs), medians of {args.runs} runs:")
+        print(f"{'preview() in-process (the baseline)':38} {direct_s:7.2f} s")
+        print(f"{'solve job, POST to done (polled/20 ms)':38} {job_s:7.2f} s   "
+              f"{size / 1e6:.1f} MB result")  # fmt: skip
+        print(f"ratio job/preview: {job_s / direct_s:.2f}; distinct progress bodies seen per "
+              f"run: {updates}")  # fmt: skip
 
 
 if __name__ == "__main__":

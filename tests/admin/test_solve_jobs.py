@@ -1,8 +1,9 @@
 """Solve jobs on SQLite and PostgreSQL (docs/studies.md, "Solve jobs"): 202 then polling to done,
 the result byte for byte preview.json's, the 200 reuse of a running or done job, 404 / 409 / 422,
 a failed solve reported with its message, the stale-heartbeat rule, a participant's prediction
-answered while a solve runs, progress that moves on a modest maze, a job started through one app
-polled through another on the same database, and one `--workers 2` server."""
+answered while a solve runs, progress that moves on a modest maze, a full queue's 429, a shutdown
+failing the jobs it held, a job started through one app polled through another on the same
+database, and one `--workers 2` server."""
 
 from __future__ import annotations
 
@@ -424,3 +425,64 @@ def test_two_workers_share_the_job(postgres_db_url: str, tmp_path: Path) -> None
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(10)
+
+
+def held_preview(gate: threading.Event) -> Callable[[Any, Any], Any]:
+    """A preview that reports progress until gate is set (or the runner stops it), then solves."""
+    real = jobs.preview
+
+    def held(loaded: Any, progress: Any) -> Any:
+        deadline = time.monotonic() + 60
+        while not gate.wait(0.02):
+            progress(0.1, "held by the test")
+            assert time.monotonic() < deadline
+        return real(loaded, progress)
+
+    return held
+
+
+def test_a_full_queue_answers_429(
+    app: FastAPI, c: TestClient, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    gate = threading.Event()
+    monkeypatch.setattr(jobs, "preview", held_preview(gate))
+    runner = app.state.services.solve_runner
+    started = []
+    try:
+        for i in range(runner.capacity):
+            slug = create(c, variant(f"jobs-queue-{i}-v1"))
+            r = c.post(f"/api/admin/studies/{slug}/solve", headers=BEARER)
+            assert r.status_code == 202, r.text
+            started.append(r.json()["job"])
+        slug = create(c, variant("jobs-queue-full-v1"))
+        r = c.post(f"/api/admin/studies/{slug}/solve", headers=BEARER)
+        assert r.status_code == 429 and r.headers["retry-after"] == "5", r.text
+        statuses = [poll(c, j, lambda b: True)["status"] for j in started]
+        assert statuses.count("queued") >= runner.capacity - runner.workers, statuses
+    finally:
+        gate.set()
+    assert all(poll(c, j, finished)["status"] == "done" for j in started)
+    r = c.post(f"/api/admin/studies/{slug}/solve", headers=BEARER)  # room again
+    assert r.status_code == 202
+    assert poll(c, r.json()["job"], finished)["status"] == "done"
+
+
+def test_a_shutdown_fails_the_jobs_it_held(
+    app: FastAPI, db_url: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    gate = threading.Event()
+    monkeypatch.setattr(jobs, "preview", held_preview(gate))
+    c = new_client(app)
+    slug = create(c, variant("jobs-shutdown-v1"))
+    other = create_app(make_settings(tmp_path, database_url=db_url, solve_max_cells=MAX_CELLS))
+    with TestClient(other) as second:
+        job = second.post(f"/api/admin/studies/{slug}/solve", headers=BEARER).json()["job"]
+        poll(c, job, lambda b: b["status"] == "running", timeout=30)
+    # The other app's lifespan ended: its running solve stopped at its next stage.
+    gate.set()
+    body = c.get(f"/api/admin/jobs/{job}", headers=BEARER).json()
+    assert body["status"] == "failed"
+    assert body["error"] == "the server stopped during the solve: start it again"
+    r = c.post(f"/api/admin/studies/{slug}/solve", headers=BEARER)
+    assert r.status_code == 202 and r.json()["job"] != job
+    assert poll(c, r.json()["job"], finished)["status"] == "done"
