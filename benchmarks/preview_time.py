@@ -18,7 +18,8 @@ component, 20% of the floor slippery, the goal the open cell nearest the bottom 
 the one nearest the top left), under the short study's conditions (mdp_s, mdp_b x 4 orderings,
 pred_action: 6 pairs on S1, 13 in all). Its row is a solve job through the real routes: POST
 /api/admin/studies/{slug}/solve, then GET /api/admin/jobs/{job} every 20 ms until done (each run
-under a new title, so a new text and a new job), beside preview() of the same text in-process.
+under a new title, so a new text and a new job), each run beside preview() of the same layout
+in-process (the baseline, alternating with the job so that both see the same load).
 """
 
 from __future__ import annotations
@@ -134,13 +135,15 @@ def large_text(side: int, run: int) -> str:
 
 def large_job(side: int, runs: int) -> tuple[float, float, list[int], int]:
     """(median s from POST to done, median preview() s of the text, progress updates seen per
-    run, result bytes) of the generated maze solved as a job."""
+    run, result bytes) of the generated maze solved as a job; prints where the time went."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         from fastapi.testclient import TestClient
     from server.study.config import load_config_text
 
-    direct = median_ms(lambda: preview(load_config_text(large_text(side, 0), "l.toml")), runs)
+    loaded = load_config_text(large_text(side, 0), "large.toml")
+    preview(loaded)  # the first solve of this size (numpy's and the kernels' first calls)
+    directs: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(
             data_dir=Path(tmp),
@@ -152,16 +155,21 @@ def large_job(side: int, runs: int) -> tuple[float, float, list[int], int]:
         )
         headers = {"Authorization": f"Bearer {TOKEN}"}
         times: list[float] = []
+        posts: list[float] = []
+        threads: list[float] = []
         updates: list[int] = []
         size = 0
         with TestClient(create_app(settings)) as c:
             for run in range(1, runs + 1):
+                # The baseline and the job alternate, so that both see the same machine load.
+                directs.append(median_ms(lambda: preview(loaded), 1) / 1000)
                 r = c.post("/api/admin/studies", headers=headers,
                            json={"config_toml": large_text(side, run)})  # fmt: skip
                 assert r.status_code == 201, r.text
                 slug = r.json()["slug"]
                 t0 = time.perf_counter()
                 r = c.post(f"/api/admin/studies/{slug}/solve", headers=headers)
+                posts.append(time.perf_counter() - t0)
                 assert r.status_code == 202, r.text
                 seen: set[tuple[float, str]] = set()
                 while True:
@@ -172,11 +180,16 @@ def large_job(side: int, runs: int) -> tuple[float, float, list[int], int]:
                     time.sleep(0.02)
                 times.append(time.perf_counter() - t0)
                 assert body["status"] == "done", body
+                # "done: 13 (maze, condition) pairs solved in 1.2 s": the thread's solve + JSON
+                threads.append(float(body["message"].rsplit(" in ", 1)[1].removesuffix(" s")))
                 updates.append(len(seen))
                 result = c.get(body["result"], headers=headers)
                 size = len(result.content)
                 assert json.loads(result.content)["mazes"]["S1"]["layout"][0] == "#" * side
-    return statistics.median(times), direct / 1000, updates, size
+    post, thread = statistics.median(posts), statistics.median(threads)
+    print(f"  POST (the text read, parsed and sized): median {post:.2f} s; in the job's thread")
+    print(f"  (solve + JSON): median {thread:.2f} s")
+    return statistics.median(times), statistics.median(directs), updates, size
 
 
 def main() -> None:
