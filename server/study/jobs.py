@@ -69,9 +69,21 @@ def job_body(job: SolveJob) -> dict[str, Any]:
     }
 
 
+def _dump(value: Any) -> str:
+    return json.dumps(value, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
+
+
 def preview_json(body: dict[str, Any]) -> str:
-    """The preview as the route sends it (Starlette's JSONResponse: compact, UTF-8, no NaN)."""
-    return json.dumps(body, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
+    """The preview as the route sends it (Starlette's JSONResponse: compact, UTF-8, no NaN),
+    encoded one condition at a time: json's C encoder holds the GIL for a whole call, about
+    0.2 s for a 200 x 200 maze's 4.6 MB at once, a stall of every request meanwhile."""
+    mazes = []
+    for maze, entry in body["mazes"].items():
+        assert list(entry) == ["layout", "conditions"], list(entry)
+        conditions = ",".join(f"{_dump(k)}:{_dump(v)}" for k, v in entry["conditions"].items())
+        mazes.append(f'{_dump(maze)}:{{"layout":{_dump(entry["layout"])},'
+                     f'"conditions":{{{conditions}}}}}')  # fmt: skip
+    return '{"mazes":{' + ",".join(mazes) + "}}"
 
 
 def solve_size(loaded: LoadedConfig) -> tuple[int, str]:
@@ -304,10 +316,12 @@ def start_solve(
 
 
 def _job(read_sessions: SessionMaker[Session], job_id: str) -> SolveJob:
+    if len(job_id) > 32:  # never a truncated id matching another job
+        raise NotFound(f"no solve job {job_id[:40]!r}…")
     with read_sessions() as db:
-        job = store.get(db, job_id[:32])
+        job = store.get(db, job_id)
         if job is None:
-            raise NotFound(f"no solve job {job_id[:32]!r}")
+            raise NotFound(f"no solve job {job_id!r}")
         db.expunge(job)
         return job
 

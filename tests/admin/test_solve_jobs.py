@@ -179,6 +179,12 @@ def test_unknown_study_and_job_are_404_and_a_too_large_study_422(c: TestClient) 
     for url in ("/api/admin/jobs/0123abcd", "/api/admin/jobs/0123abcd/result.json"):
         r = c.get(url, headers=BEARER)
         assert r.status_code == 404 and "0123abcd" in r.json()["detail"]
+    # A known job's id with more after it is not that job.
+    slug = create(c, variant("jobs-longer-id-v1"))
+    job = c.post(f"/api/admin/studies/{slug}/solve", headers=BEARER).json()["job"]
+    assert c.get(f"/api/admin/jobs/{job}", headers=BEARER).status_code == 200
+    assert c.get(f"/api/admin/jobs/{job}0", headers=BEARER).status_code == 404
+    poll(c, job, finished)
     slug = create(c, with_maze("jobs-huge-v1", random_maze(200)))
     r = c.post(f"/api/admin/studies/{slug}/solve", headers=BEARER)
     assert r.status_code == 422, r.text
@@ -195,7 +201,10 @@ def test_a_running_job_is_reused_409s_and_predictions_still_answered(
 
     def held(loaded: Any, progress: Any) -> Any:
         progress(0.25, "held by the test")
-        assert gate.wait(60)
+        deadline = time.monotonic() + 60
+        while not gate.is_set():  # the solver's own work meanwhile: a CPU-bound thread
+            real(loaded, None)
+            assert time.monotonic() < deadline
         return real(loaded, progress)
 
     monkeypatch.setattr(jobs, "preview", held)
