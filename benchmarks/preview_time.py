@@ -19,7 +19,8 @@ the one nearest the top left), under the short study's conditions (mdp_s, mdp_b 
 pred_action: 6 pairs on S1, 13 in all). Its row is a solve job through the real routes: POST
 /api/admin/studies/{slug}/solve, then GET /api/admin/jobs/{job} every 20 ms until done (each run
 under a new title, so a new text and a new job), each run beside preview() of the same layout
-in-process (the baseline, alternating with the job so that both see the same load).
+in-process (the baseline, alternating with the job so that both see the same load). Then a
+participant's predictions against a real uvicorn: their latency idle, and while such jobs run.
 """
 
 from __future__ import annotations
@@ -31,9 +32,11 @@ import subprocess
 import sys
 import tempfile
 import time
+import uuid
 import warnings
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -49,6 +52,7 @@ from server.study.runtime import solve_all  # noqa: E402
 PAPER = ROOT / "study_configs" / "paper.toml"
 SHORT = ROOT / "study_configs" / "short.toml"
 TOKEN = "benchmark-token-7f3a9c1e"
+ACTIVE = ("queued", "running")
 
 COLD = """
 import sys, time
@@ -192,6 +196,85 @@ def large_job(side: int, runs: int) -> tuple[float, float, list[int], int]:
     return statistics.median(times), statistics.median(directs), updates, size
 
 
+def _prediction(trial: dict[str, Any], step: int) -> dict[str, Any]:
+    return {
+        "client_id": str(uuid.uuid4()), "block": trial["block"],
+        "maze_position": trial["maze_position"], "step": step, "key": "up", "rt_ms": 500.0,
+        "onset_ts": 1000.0, "key_ts": 1500.0, "time_origin": 1.7e12, "early_presses": 0,
+    }  # fmt: skip
+
+
+def prediction_latency(side: int, runs: int) -> tuple[list[float], list[float]]:
+    """(ms of each prediction while idle, ms of each while a SIDE x SIDE job runs): participants
+    pressing one at a time, 50 ms apart, against a real uvicorn (in a thread, SQLite), the jobs
+    started and polled (every 50 ms) through the same server."""
+    import socket
+    import threading
+
+    import httpx
+    import uvicorn
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    headers = {"Authorization": f"Bearer {TOKEN}"}
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = Settings(
+            data_dir=Path(tmp),
+            database_url=f"sqlite:///{Path(tmp) / 'latency.sqlite3'}",
+            study_config=SHORT,
+            admin_password="benchmark-password-1b2c",
+            admin_token=TOKEN,
+            debug=True,
+            entry_rate="100000/minute",
+        )
+        server = uvicorn.Server(
+            uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, log_level="error")
+        )
+        thread = threading.Thread(target=server.run, daemon=True)
+        thread.start()
+        while not server.started:
+            time.sleep(0.05)
+        base = f"http://127.0.0.1:{port}"
+        steps: list[tuple[httpx.Client, dict[str, Any], int]] = []
+        clients: list[httpx.Client] = []
+
+        def press() -> float:
+            if not steps:  # a new participant once the last one answered every step
+                p = httpx.Client(base_url=base, timeout=60)
+                clients.append(p)
+                p.get("/", params={"participant": f"latency-{len(clients)}"})
+                p.post("/api/consent", json={})
+                trials = p.get("/api/session").json()["trials"]
+                steps.extend((p, t, i) for t in trials for i in range(t["steps"]))
+            p, trial, step = steps.pop(0)
+            t0 = time.perf_counter()
+            r = p.post("/api/predictions", json=_prediction(trial, step))
+            assert r.status_code == 200, r.text
+            return (time.perf_counter() - t0) * 1000
+
+        try:
+            with httpx.Client(base_url=base, headers=headers, timeout=60) as admin:
+                idle = []
+                for _ in range(20 * runs):
+                    idle.append(press())
+                    time.sleep(0.05)
+                busy = []
+                for run in range(1, runs + 1):
+                    text = large_text(side, 100 + run)
+                    slug = admin.post("/api/admin/studies", json={"config_toml": text}).json()
+                    job = admin.post(f"/api/admin/studies/{slug['slug']}/solve").json()["job"]
+                    while admin.get(f"/api/admin/jobs/{job}").json()["status"] in ACTIVE:
+                        busy.append(press())
+                        time.sleep(0.05)
+        finally:
+            for p in clients:
+                p.close()
+            server.should_exit = True
+            thread.join(30)
+    return idle, busy
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--config", type=Path, default=PAPER)
@@ -220,6 +303,11 @@ def main() -> None:
               f"{size / 1e6:.1f} MB result")  # fmt: skip
         print(f"ratio job/preview: {job_s / direct_s:.2f}; distinct progress bodies seen per "
               f"run: {updates}")  # fmt: skip
+        idle, busy = prediction_latency(args.side, args.runs)
+        for name, ms in (("idle", idle), (f"during {args.side}x{args.side} jobs", busy)):
+            p95, mid = statistics.quantiles(ms, n=100)[94], statistics.median(ms)
+            print(f"POST /api/predictions {name:20} n={len(ms):4}  median {mid:6.1f} ms"
+                  f"  p95 {p95:6.1f} ms  max {max(ms):6.1f} ms")  # fmt: skip
 
 
 if __name__ == "__main__":
