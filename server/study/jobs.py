@@ -182,14 +182,15 @@ class SolveRunner:
 
     # -- the threads --------------------------------------------------------------------------
 
-    def _write(self, fn: Any, *args: Any) -> bool:
-        """One store write in its own session; a database fault is logged, never raised."""
+    def _write(self, fn: Any, *args: Any) -> bool | None:
+        """One store write in its own session: its answer, or None for a database fault (logged,
+        never raised: a progress write that failed once is no reason to stop the solve)."""
         try:
             with self.sessionmaker() as db:
                 return bool(fn(db, *args))
         except SQLAlchemyError as exc:
             log.error("solve job %s: %s failed: %s", args[0] if args else "", fn.__name__, exc)
-            return False
+            return None
 
     def _beat(self) -> None:
         while not self._stopping.wait(HEARTBEAT_S):
@@ -225,8 +226,9 @@ class SolveRunner:
             now = time.monotonic()
             if now - last >= PROGRESS_EVERY_S:
                 last = now
-                alive = self._write(store.set_progress, task.job_id, fraction * RUNNING_SHARE,
-                                    message)  # fmt: skip
+                written = self._write(store.set_progress, task.job_id,
+                                      fraction * RUNNING_SHARE, message)  # fmt: skip
+                alive = written is not False  # False: no longer running (declared dead)
 
         t0 = time.perf_counter()
         try:
