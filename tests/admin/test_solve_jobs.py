@@ -2,8 +2,8 @@
 the result byte for byte preview.json's, the 200 reuse of a running or done job, 404 / 409 / 422,
 a failed solve reported with its message, the stale-heartbeat rule, a participant's prediction
 answered while a solve runs, progress that moves on a modest maze, a full queue's 429, a shutdown
-failing the jobs it held, a job started through one app polled through another on the same
-database, and one `--workers 2` server."""
+failing the jobs it held, old finished jobs pruned, a job started through one app polled through
+another on the same database, and one `--workers 2` server."""
 
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator
+from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
@@ -24,11 +25,14 @@ import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from scipy import ndimage
+from sqlalchemy import select
 
 from server.app import create_app
+from server.clock import utcnow
 from server.db.models import SolveJob
 from server.settings import ROOT
 from server.study import job_store, jobs
+from server.study.job_store import FINISHED
 from server.study.registry import solver_version
 from tests.admin.conftest import (
     ADMIN_PASSWORD,
@@ -494,4 +498,34 @@ def test_a_shutdown_fails_the_jobs_it_held(
     assert body["error"] == "the server stopped during the solve: start it again"
     r = c.post(f"/api/admin/studies/{slug}/solve", headers=BEARER)
     assert r.status_code == 202 and r.json()["job"] != job
+    assert poll(c, r.json()["job"], finished)["status"] == "done"
+
+
+def test_old_finished_jobs_are_pruned_when_a_job_starts(app: FastAPI, c: TestClient) -> None:
+    old = utcnow() - jobs.KEEP_FOR - timedelta(minutes=1)
+    ids = {"old": [uuid.uuid4().hex for _ in range(3)], "new": []}
+    with app.state.services.sessionmaker() as db:
+        # Finished jobs of earlier tests count too: enough recent ones to pass KEEP_FINISHED.
+        ids["new"] = [uuid.uuid4().hex for _ in range(jobs.KEEP_FINISHED + 2)]
+        for kind, when in (("old", old), ("new", utcnow())):
+            for job_id in ids[kind]:
+                db.add(
+                    SolveJob(
+                        id=job_id, slug="pruned-v1", content_hash="0" * 64, solver_version="t",
+                        status="failed", error="x", owner="t", heartbeat=0.0,
+                        created_at=when, updated_at=when,
+                    )
+                )  # fmt: skip
+        db.commit()
+    slug = create(c, variant("jobs-prune-v1"))
+    r = c.post(f"/api/admin/studies/{slug}/solve", headers=BEARER)
+    assert r.status_code == 202
+    with app.state.services.read_sessionmaker() as db:
+        before = select(SolveJob.id).where(  # (the new job may finish meanwhile: not counted)
+            SolveJob.status.in_(FINISHED), SolveJob.id != r.json()["job"]
+        )
+        left = set(db.scalars(before).all())
+    assert not left & set(ids["old"]), "finished jobs older than KEEP_FOR are deleted"
+    assert len(left) == jobs.KEEP_FINISHED, len(left)  # the newest KEEP_FINISHED only
+    assert c.get(f"/api/admin/jobs/{ids['old'][0]}", headers=BEARER).status_code == 404
     assert poll(c, r.json()["job"], finished)["status"] == "done"
