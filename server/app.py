@@ -23,6 +23,7 @@ from starlette.concurrency import run_in_threadpool
 from server import health, middleware
 from server.admin import api as admin_api
 from server.admin import auth
+from server.admin import jobs as admin_jobs
 from server.admin import pages as admin_pages
 from server.admin import studies as admin_studies
 from server.admin.throttle import make_throttles
@@ -41,6 +42,7 @@ from server.settings import Settings
 from server.study import catalog
 from server.study.config import ConfigError, LoadedConfig
 from server.study.files import load_study_files
+from server.study.jobs import SolveRunner
 from server.study.runtime import StudyRuntime
 from server.study.served import ServedStudies, solved_runtime
 
@@ -180,6 +182,7 @@ def make_services(settings: Settings) -> Services:
         links=Links(settings.secret_key.get_secret_value() if settings.secret_key else ""),
         entry_limiter=EntryLimiter(settings.entry_rate),
         served=ServedStudies(write_sessions),
+        solve_runner=SolveRunner(write_sessions, workers=settings.solve_workers),
     )
 
 
@@ -205,6 +208,7 @@ def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
             yield
         finally:
             await run_in_threadpool(services.writer.stop)
+            await run_in_threadpool(services.solve_runner.stop)
             services.engine.dispose()
 
     app = FastAPI(
@@ -232,6 +236,7 @@ def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
         admin_api.study_router, prefix=admin_api.STUDY_PREFIXES[1], include_in_schema=False
     )
     app.include_router(admin_studies.router)
+    app.include_router(admin_jobs.router)
     app.include_router(health.router)
     middleware.install(app, debug=settings.debug, trusted_proxies=settings.trusted_proxy_list)
     return app
