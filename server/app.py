@@ -25,6 +25,7 @@ from server.admin import api as admin_api
 from server.admin import auth
 from server.admin import pages as admin_pages
 from server.admin import studies as admin_studies
+from server.admin import studies_pages
 from server.admin.throttle import make_throttles
 from server.db import engine as dbengine
 from server.db import faults
@@ -215,6 +216,7 @@ def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
     app.include_router(participant_routes.router)
     app.include_router(admin_pages.router)
     app.include_router(admin_api.router)
+    app.include_router(studies_pages.router)  # before /{slug}: POST /validate is its own route
     app.include_router(admin_studies.router)
     app.include_router(health.router)
     middleware.install(app, debug=settings.debug, trusted_proxies=settings.trusted_proxy_list)
