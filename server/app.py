@@ -22,10 +22,9 @@ from starlette.concurrency import run_in_threadpool
 
 from server import health, middleware
 from server.admin import api as admin_api
-from server.admin import auth
+from server.admin import auth, studies_pages
 from server.admin import pages as admin_pages
 from server.admin import studies as admin_studies
-from server.admin import studies_pages
 from server.admin.throttle import make_throttles
 from server.db import engine as dbengine
 from server.db import faults

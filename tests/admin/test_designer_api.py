@@ -62,7 +62,10 @@ def test_validate_maps_a_maze_row_to_its_line(c: TestClient) -> None:
     text = SHORT_TEXT.replace("##.~..#", "##.~X.#", 1)
     body = validate(c, text)
     assert body["ok"] is False
-    message = "config_toml: [mazes.S1] S1: line 3, cell E2: unknown character 'X' (a maze allows # . G S ~)"
+    message = (
+        "config_toml: [mazes.S1] S1: line 3, cell E2: unknown character 'X'"
+        " (a maze allows # . G S ~)"
+    )
     assert body["message"] == message
     assert body["errors"] == [{"message": message, "line": line_of(text, "##.~X.#")}]
 
