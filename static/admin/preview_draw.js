@@ -1,0 +1,112 @@
+// Draws the solver's preview of one maze under one condition: the visit-probability heatmap as the
+// cells' fill, the epsilon-optimal actions as arrows in every open cell, the start and goals, and a
+// robot that designer.js moves along a sampled trajectory. Only draws: no timers, no network.
+import { cellName, parseCell } from "./layouts.js";
+
+const SVG_NS = "http://www.w3.org/2000/svg";
+const WALL = "#555555";
+// Expected visits, in discrete steps (white -> blue): a cell visited once per run is the darkest.
+const HEAT = [[0, "#ffffff"], [0.05, "#eaf1fa"], [0.2, "#c8dcf0"], [0.4, "#9dc0e4"], [0.7, "#6a9fd4"], [1, "#3d7cc0"]];
+const DIRS = { up: [0, -1], down: [0, 1], left: [-1, 0], right: [1, 0] };
+const MAX_PX = 260;
+
+function svg(name, attrs = {}, parent = null) {
+  const node = document.createElementNS(SVG_NS, name);
+  for (const [k, v] of Object.entries(attrs)) node.setAttribute(k, String(v));
+  if (parent) parent.appendChild(node);
+  return node;
+}
+
+export function heatColor(v) {
+  let fill = HEAT[0][1];
+  for (const [from, color] of HEAT) if (v >= from && v > 0) fill = color;
+  return fill;
+}
+
+function number(x, digits) {
+  return x === null || x === undefined ? "∞" : Number(x).toFixed(digits).replace(/\.?0+$/, "") || "0";
+}
+
+// A <figure> for `condition` ({cells, err_p, steps, visits}) on `rows` (the layout, top row first).
+export function drawCondition(maze, key, rows, condition) {
+  const height = rows.length;
+  const width = Math.max(...rows.map((r) => r.length));
+  const size = Math.max(3, Math.min(22, Math.floor(MAX_PX / Math.max(width, height))));
+  const figure = document.createElement("figure");
+  figure.className = "condition";
+  figure.dataset.maze = maze;
+  figure.dataset.condition = key;
+  const root = svg("svg", {
+    width: width * size, height: height * size, viewBox: `0 0 ${width * size} ${height * size}`,
+    class: "preview-maze", role: "img", "aria-label": `${maze} under ${key}: arrows and expected visits`,
+  });
+  const visits = condition.visits || {};
+  const cells = condition.cells || {};
+  rows.forEach((row, i) => {
+    [...row].forEach((ch, x) => {
+      const name = cellName(x, i, height);
+      const v = visits[name] || 0;
+      const r = svg("rect", {
+        x: x * size, y: i * size, width: size, height: size,
+        fill: ch === "#" ? WALL : heatColor(v), stroke: "#cccccc", "stroke-width": size > 8 ? 0.4 : 0,
+        "data-cell": name, "data-visits": v,
+      }, root);
+      if (ch === "#") return;
+      const t = svg("title", {}, r);
+      t.textContent = `${name}: ${number(v, 3)} expected visits; ${(cells[name] || []).join(", ") || "no action"}`;
+      if (ch === "G" || ch === "S" || ch === "F" || ch === "W") {
+        svg("rect", { x: x * size + 1, y: i * size + 1, width: size - 2, height: size - 2, fill: "none", stroke: ch === "S" ? "#1a7f37" : "#b38f00", "stroke-width": 1.5, "pointer-events": "none" }, root);
+      }
+    });
+  });
+  // Arrows: one short stroke with a head per epsilon-optimal action, from the cell's centre.
+  const arrows = svg("g", { class: "arrows", stroke: "#222222", fill: "#222222", "stroke-width": Math.max(1, size / 14), "pointer-events": "none" }, root);
+  for (const [name, actions] of Object.entries(cells)) {
+    const at = parseCell(name);
+    if (!at) continue;
+    const cx = (at.x + 0.5) * size;
+    const cy = (height - 1 - at.y + 0.5) * size;
+    const g = svg("g", { "data-cell": name, "data-actions": [...actions].sort().join(",") }, arrows);
+    if (size < 8) continue; // too small to read: the data stays for the tests and the tooltip
+    for (const a of actions) {
+      const [dx, dy] = DIRS[a] || [0, 0];
+      const len = size * 0.36;
+      const [ex, ey] = [cx + dx * len, cy + dy * len];
+      svg("line", { x1: cx, y1: cy, x2: ex, y2: ey }, g);
+      const h = size * 0.14;
+      const [px, py] = [-dy, dx];
+      svg("polygon", { points: `${ex + dx * h},${ey + dy * h} ${ex + px * h},${ey + py * h} ${ex - px * h},${ey - py * h}` }, g);
+    }
+  }
+  svg("polyline", { class: "path", fill: "none", stroke: "#d55e00", "stroke-width": Math.max(1.5, size / 8), "stroke-opacity": 0.8, points: "", "pointer-events": "none" }, root);
+  svg("circle", { class: "robot", r: size * 0.3, fill: "#d55e00", stroke: "#ffffff", visibility: "hidden", "data-role": "robot" }, root);
+  figure.append(root);
+  const caption = document.createElement("figcaption");
+  const label = document.createElement("b");
+  label.textContent = key;
+  const facts = document.createElement("span");
+  facts.dataset.testid = "facts";
+  facts.textContent = ` err_p ${number(condition.err_p, 3)} · steps ${number(condition.steps, 2)}`;
+  caption.append(label, facts);
+  figure.append(caption);
+  figure.dataset.height = String(height);
+  figure.dataset.size = String(size);
+  return figure;
+}
+
+// The robot at step k of `cells` (the trajectory's cells), its path so far drawn behind it.
+export function showRobot(figure, cells, k) {
+  const size = Number(figure.dataset.size);
+  const height = Number(figure.dataset.height);
+  const centre = (name) => {
+    const at = parseCell(name);
+    return at ? [(at.x + 0.5) * size, (height - 1 - at.y + 0.5) * size] : [0, 0];
+  };
+  const robot = figure.querySelector("[data-role=robot]");
+  const [x, y] = centre(cells[k]);
+  robot.setAttribute("cx", x);
+  robot.setAttribute("cy", y);
+  robot.setAttribute("visibility", "visible");
+  robot.dataset.cell = cells[k];
+  figure.querySelector("polyline.path").setAttribute("points", cells.slice(0, k + 1).map((c) => centre(c).join(",")).join(" "));
+}
