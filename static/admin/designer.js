@@ -82,8 +82,26 @@ function showError(err, prefix = "") {
   }
   validation.className = `validation ${err ? "error" : "ok"}`;
   validation.textContent = err ? `${prefix}${err.message}` : "Valid: the loader accepts this text.";
+  if (err && errorLine !== null) {
+    const go = document.createElement("button");
+    go.type = "button";
+    go.dataset.testid = "go-to-error";
+    go.textContent = `Go to line ${errorLine}`;
+    go.addEventListener("click", () => goToLine(errorLine));
+    validation.append(" ", go);
+  }
   validation.dataset.state = err ? "invalid" : "valid";
   drawGutter();
+}
+
+// The caret to the start of `line`, scrolled into the middle of the editor.
+function goToLine(line) {
+  const lines = text.value.split("\n");
+  const at = lines.slice(0, line - 1).reduce((n, l) => n + l.length + 1, 0);
+  text.focus();
+  text.setSelectionRange(at, at);
+  text.scrollTop = Math.max(0, (line - 1) * lineHeight() - text.clientHeight / 2);
+  syncScroll();
 }
 
 let validateTimer = null;
