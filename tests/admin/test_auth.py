@@ -124,11 +124,14 @@ def test_bearer_token_reaches_every_get_route(client: TestClient, admin_app: Fas
         "/api/admin/analysis/figures/{name}.svg": "questionnaire",
         "/api/admin/studies/{slug}": "short-v1",
         "/api/admin/studies/{slug}/preview.json": "short-v1",
+        "/api/admin/studies/{slug}/sample.json": "short-v1",
+        "/admin/studies/{slug}": "short-v1",
     }
+    queries = {"/api/admin/studies/{slug}/sample.json": "?maze=S1&condition=mdp_s&seed=1"}
     for method, path in admin_routes(admin_app):
         if method != "GET" or (method, path) in PUBLIC_ROUTES:
             continue
-        url = re.sub(r"\{[^}]+\}", values.get(path, sid), path)
+        url = re.sub(r"\{[^}]+\}", values.get(path, sid), path) + queries.get(path, "")
         r = client.get(url, headers=BEARER)
         assert r.status_code == 200, f"{path}: {r.status_code} {r.text[:200]}"
 
