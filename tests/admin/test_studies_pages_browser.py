@@ -68,11 +68,7 @@ def unexpected(page: Any, *allowed: str) -> list[str]:
     and less the solve-job probe while that API is not merged (the page then falls back to
     preview.json)."""
     fallback = re.compile(r"^404 .*/api/admin/studies/[^/]+/solve$")
-    return [
-        p
-        for p in page.problems
-        if not fallback.match(p) and not any(a in p for a in allowed)
-    ]
+    return [p for p in page.problems if not fallback.match(p) and not any(a in p for a in allowed)]
 
 
 def no_sideways_scroll(page: Any) -> None:
@@ -133,9 +129,7 @@ def test_studies_page_lists_studies_and_changes_status(
     # The participant link's copy button copies the full per-study link.
     copy = row(page, "list-a-v1").locator("td.links button.copy")
     copy.click()
-    page.wait_for_function(
-        "(b) => b.dataset.copied !== undefined", arg=copy.element_handle()
-    )
+    page.wait_for_function("(b) => b.dataset.copied !== undefined", arg=copy.element_handle())
     assert copy.get_attribute("data-copied") == f"{live_study.base_url}/s/list-a-v1/?participant="
     assert unexpected(page) == []
 
@@ -147,7 +141,9 @@ def test_new_study_from_text_and_its_refusal(admin_page: Any, live_study: LiveSt
     page.fill("#new-text", SHORT_TEXT)  # the file study's own id: 409
     page.click("[data-testid=create-study]")
     out = page.locator("[data-testid=create-outcome]")
-    page.wait_for_function("() => document.querySelector('[data-testid=create-outcome]').textContent")
+    page.wait_for_function(
+        "() => document.querySelector('[data-testid=create-outcome]').textContent"
+    )
     assert out.inner_text().startswith("Not created:") and FILE_STUDY in out.inner_text()
     page.fill("#new-text", SHORT_TEXT.replace(f'id = "{FILE_STUDY}"', 'id = "pasted-v1"', 1))
     page.click("[data-testid=create-study]")
@@ -165,7 +161,9 @@ def test_duplicate_and_pilot_link_from_the_list(admin_page: Any, live_study: Liv
     page.wait_for_selector("#studies[data-ready]")
     before = page.locator("tr[data-slug]").count()
     row(page, FILE_STUDY).locator(f"[data-testid=duplicate-{FILE_STUDY}]").click()
-    page.wait_for_function(f"() => document.querySelectorAll('tr[data-slug]').length === {before + 1}")
+    page.wait_for_function(
+        f"() => document.querySelectorAll('tr[data-slug]').length === {before + 1}"
+    )
     link = row(page, FILE_STUDY).locator("[data-testid=new-draft-link]")
     made = link.get_attribute("href").rsplit("/", 1)[1]
     wait_status(page, made, "draft")
@@ -272,10 +270,13 @@ def test_an_error_is_shown_beside_its_line_and_never_saved(
     # beside that line: the note's top is the marked line's top, to the right of the text
     page.click("[data-testid=go-to-error]")  # fill() left the caret, and the scroll, at the end
     mb, nb = marker.bounding_box(), note.bounding_box()
-    assert page.evaluate(
-        "() => { const t = document.querySelector('[data-testid=config-text]');"
-        " return t.value.slice(0, t.selectionStart).split('\\n').length; }"
-    ) == line
+    assert (
+        page.evaluate(
+            "() => { const t = document.querySelector('[data-testid=config-text]');"
+            " return t.value.slice(0, t.selectionStart).split('\\n').length; }"
+        )
+        == line
+    )
     tb = page.locator("[data-testid=config-text]").bounding_box()
     assert abs(nb["y"] - mb["y"]) <= 2, (mb, nb)
     assert nb["x"] >= tb["x"] + tb["width"] - 1
