@@ -171,7 +171,7 @@ function rewriteRows(painted, changed) {
   text.value = lines.join("\n");
   text.setSelectionRange(selectionStart, selectionEnd);
   text.scrollTop = scrollTop;
-  editor.show(painted);
+  editor.redrawRows(changed);
   textChanged();
 }
 

@@ -68,6 +68,25 @@ export class MazeEditor {
     if (hadFocus) root.focus(); // a key-painted cell redraws the grid: the keyboard stays on it
   }
 
+  // Redraws the cells of `changed` rows from this.layout.rows (a stroke just painted them): a
+  // 200 x 200 grid is not rebuilt for each painted cell.
+  redrawRows(changed) {
+    const height = this.layout.rows.length;
+    for (const i of changed) {
+      [...this.layout.rows[i]].forEach((ch, x) => {
+        const r = this.rects[i] && this.rects[i][x];
+        if (!r || r.dataset.ch === ch) return;
+        r.dataset.ch = ch;
+        r.setAttribute("fill", FILL[ch] || "#ff00ff");
+        r.firstChild.textContent = `${cellName(x, i, height)}: ${NAMES[ch] || ch}`;
+        const old = this.svg.querySelector(`text[data-mark="${x},${i}"]`);
+        if (old) old.remove();
+        if ("SGFW".includes(ch)) this.mark(this.svg, x, i, ch);
+      });
+    }
+    this.svg.append(this.cursorRect); // the cursor stays on top of a new mark
+  }
+
   mark(root, x, i, ch) {
     if (this.size < 10) return;
     const t = svg("text", {

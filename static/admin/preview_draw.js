@@ -9,6 +9,7 @@ const WALL = "#555555";
 const HEAT = [[0, "#ffffff"], [0.05, "#eaf1fa"], [0.2, "#c8dcf0"], [0.4, "#9dc0e4"], [0.7, "#6a9fd4"], [1, "#3d7cc0"]];
 const DIRS = { up: [0, -1], down: [0, 1], left: [-1, 0], right: [1, 0] };
 const MAX_PX = 260;
+const LARGE_CELLS = 2500; // above this (50 x 50), a canvas
 
 function svg(name, attrs = {}, parent = null) {
   const node = document.createElementNS(SVG_NS, name);
@@ -27,15 +28,28 @@ function number(x, digits) {
   return x === null || x === undefined ? "∞" : Number(x).toFixed(digits).replace(/\.?0+$/, "") || "0";
 }
 
-// A <figure> for `condition` ({cells, err_p, steps, visits}) on `rows` (the layout, top row first).
+// A <figure> for `condition` ({cells, err_p, steps, visits}) on `rows` (the layout, top row first):
+// SVG cells with tooltips, or for a large grid one canvas (tens of thousands of SVG elements per
+// figure would make the page crawl: 9 s to open a 200 x 200 maze's page, 4 s with the canvas)
+// under an SVG layer for the robot and its path.
 export function drawCondition(maze, key, rows, condition) {
   const height = rows.length;
   const width = Math.max(...rows.map((r) => r.length));
-  const size = Math.max(3, Math.min(22, Math.floor(MAX_PX / Math.max(width, height))));
+  const large = width * height > LARGE_CELLS;
+  const size = Math.max(large ? 1 : 3, Math.min(22, Math.floor(MAX_PX / Math.max(width, height))));
   const figure = document.createElement("figure");
   figure.className = "condition";
   figure.dataset.maze = maze;
   figure.dataset.condition = key;
+  if (large) {
+    const stage = document.createElement("div");
+    stage.className = "stage";
+    stage.append(drawCanvas(rows, condition, size, width, height));
+    const layer = svg("svg", { width: width * size, height: height * size, class: "layer", "aria-hidden": "true" }, stage);
+    pathAndRobot(layer, size);
+    figure.append(stage);
+    return caption(figure, key, condition, height, size);
+  }
   const root = svg("svg", {
     width: width * size, height: height * size, viewBox: `0 0 ${width * size} ${height * size}`,
     class: "preview-maze", role: "img", "aria-label": `${maze} under ${key}: arrows and expected visits`,
@@ -78,9 +92,34 @@ export function drawCondition(maze, key, rows, condition) {
       svg("polygon", { points: `${ex + dx * h},${ey + dy * h} ${ex + px * h},${ey + py * h} ${ex - px * h},${ey - py * h}` }, g);
     }
   }
-  svg("polyline", { class: "path", fill: "none", stroke: "#d55e00", "stroke-width": Math.max(1.5, size / 8), "stroke-opacity": 0.8, points: "", "pointer-events": "none" }, root);
-  svg("circle", { class: "robot", r: size * 0.3, fill: "#d55e00", stroke: "#ffffff", visibility: "hidden", "data-role": "robot" }, root);
+  pathAndRobot(root, size);
   figure.append(root);
+  return caption(figure, key, condition, height, size);
+}
+
+function pathAndRobot(root, size) {
+  svg("polyline", { class: "path", fill: "none", stroke: "#d55e00", "stroke-width": Math.max(1.5, size / 8), "stroke-opacity": 0.8, points: "", "pointer-events": "none" }, root);
+  svg("circle", { class: "robot", r: Math.max(2, size * 0.3), fill: "#d55e00", stroke: "#ffffff", visibility: "hidden", "data-role": "robot" }, root);
+}
+
+function drawCanvas(rows, condition, size, width, height) {
+  const canvas = document.createElement("canvas");
+  canvas.width = width * size;
+  canvas.height = height * size;
+  canvas.setAttribute("role", "img");
+  canvas.setAttribute("aria-label", "expected visits per cell (arrows too small to draw)");
+  const ctx = canvas.getContext("2d");
+  const visits = condition.visits || {};
+  rows.forEach((row, i) => {
+    [...row].forEach((ch, x) => {
+      ctx.fillStyle = ch === "#" ? WALL : heatColor(visits[cellName(x, i, height)] || 0);
+      ctx.fillRect(x * size, i * size, size, size);
+    });
+  });
+  return canvas;
+}
+
+function caption(figure, key, condition, height, size) {
   const caption = document.createElement("figcaption");
   const label = document.createElement("b");
   label.textContent = key;
