@@ -182,6 +182,7 @@ choice.addEventListener("change", redrawMazes);
 let redrawTimer = null;
 function textChanged() {
   drawGutter();
+  validation.dataset.state = "pending"; // until the validator answers for this text
   clearTimeout(validateTimer);
   validateTimer = setTimeout(validate, VALIDATE_MS);
   clearTimeout(redrawTimer);
