@@ -314,6 +314,42 @@ def test_a_trajectory_plays_on_request(admin_page: Any, live_study: LiveStudy) -
     assert unexpected(page) == []
 
 
+def big_maze_text(slug: str, n: int) -> str:
+    """short.toml under `slug` with S1 an n x n room (start top left, goal bottom right)."""
+    rows = ["#" * n] + ["#" + "." * (n - 2) + "#" for _ in range(n - 2)] + ["#" * n]
+    rows[1], rows[n - 2] = "#S" + "." * (n - 3) + "#", "#" + "." * (n - 3) + "G#"
+    layout = '[mazes.S1]\ntest_phase = true\nlayout = """\n' + "\n".join(rows) + '\n"""'
+    text = re.sub(
+        r'\[mazes\.S1\]\ntest_phase = true\nlayout = """\n.*?"""', layout, SHORT_TEXT, flags=re.S
+    )
+    return text.replace(f'id = "{FILE_STUDY}"', f'id = "{slug}"', 1)
+
+
+def test_a_long_solve_shows_progress_and_the_page_stays_usable(
+    admin_page: Any, live_study: LiveStudy
+) -> None:
+    page = admin_page
+    with api(live_study) as c:
+        r = c.post("/api/admin/studies", json={"config_toml": big_maze_text("big-v1", 200)})
+        assert r.status_code == 201, r.text
+    page.goto(f"{live_study.base_url}/admin/studies/big-v1")
+    bar = page.locator("[data-testid=solve-progress]")
+    bar.wait_for(state="visible")  # a 200 x 200 maze takes seconds to solve: the bar shows
+    assert page.get_attribute("#designer", "data-solving") == "1"
+    # meanwhile the text is edited and validated
+    box = page.locator("[data-testid=config-text]")
+    box.press("Control+End")
+    box.type("# a note\n")
+    page.wait_for_selector("[data-testid=validation][data-state=valid]")
+    assert page.get_attribute("#designer", "data-solving") == "1"  # still solving
+    page.wait_for_selector("#designer[data-solved]", timeout=120_000)
+    assert bar.is_hidden()
+    # a large grid is drawn on a canvas: every condition of S1, a figure each
+    assert page.locator("figure.condition[data-maze=S1] canvas").count() == 6
+    no_sideways_scroll(page)
+    assert unexpected(page) == []
+
+
 def test_a_frozen_study_is_read_only_with_its_preview(
     admin_page: Any, live_study: LiveStudy
 ) -> None:
