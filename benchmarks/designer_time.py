@@ -132,6 +132,7 @@ def main() -> None:
         browser = pw.chromium.launch(executable_path=CHROMIUM)
         page = browser.new_page(viewport={"width": 1280, "height": 900})
         page.set_default_timeout(600_000)
+        page.on("dialog", lambda d: d.accept())  # leaving an edited draft asks first
         page.goto(f"{server.base_url}/admin/login")
         page.fill("[data-testid=admin-password]", ADMIN_PASSWORD)
         page.click("[data-testid=admin-login]")

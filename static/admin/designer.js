@@ -198,6 +198,7 @@ const progress = q("progress");
 const solveText = q("solve-text");
 const previews = q("previews");
 let solveGen = 0;
+let savedText = text.value; // the stored draft's text, as far as this page knows
 let solved = null; // the preview on screen
 
 async function save(button) {
@@ -206,6 +207,7 @@ async function save(button) {
     const body = { config_toml: text.value };
     const result = await callApi(studyUrl, { method: "PUT", body, csrf });
     if (result.ok) {
+      savedText = body.config_toml;
       outcome.className = "ok";
       outcome.textContent = `Saved: version ${result.data.version}.`;
       root.ownerDocument.querySelector("[data-testid=version]").textContent = String(result.data.version);
@@ -368,7 +370,17 @@ q("pilot").addEventListener("click", async (event) => {
   outcome.textContent = "A pilot session opened in a new tab.";
 });
 
-if (editable) q("save").addEventListener("click", (event) => save(event.currentTarget));
+if (editable) {
+  const saveButton = q("save");
+  saveButton.addEventListener("click", () => save(saveButton));
+  text.addEventListener("keydown", (event) => {
+    if ((event.ctrlKey || event.metaKey) && event.key === "s") { event.preventDefault(); save(saveButton); }
+  });
+  // Text typed or painted but not saved is not lost to a stray click on a link.
+  window.addEventListener("beforeunload", (event) => {
+    if (text.value !== savedText) event.preventDefault();
+  });
+}
 
 drawGutter();
 redrawMazes();

@@ -19,6 +19,7 @@ const TRANSITIONS = {
 const outcomes = new Map(); // slug -> {text, error, link}: kept across a re-render of the rows
 let studies = [];
 const createOutput = document.querySelector("[data-role=create-outcome]");
+const deletedNote = root.querySelector("[data-role=deleted]");
 
 function el(tag, attrs = {}, text = null) {
   const node = document.createElement(tag);
@@ -77,6 +78,11 @@ function row(study) {
 
   const actions = el("td", { class: "actions" });
   for (const [action, label] of TRANSITIONS[study.status] || []) actions.append(actionButton(study, action, label));
+  if (study.status === "draft") {
+    const del = el("button", { type: "button", class: "danger", "data-testid": `delete-${study.slug}` }, "Delete");
+    del.addEventListener("click", () => deleteDraft(study.slug, del));
+    actions.append(del);
+  }
   const dup = el("button", { type: "button", "data-testid": `duplicate-${study.slug}` }, "Duplicate as draft");
   dup.addEventListener("click", () => duplicate(study.slug, dup));
   actions.append(dup);
@@ -136,6 +142,24 @@ async function statusChange(slug, action, button) {
     if (result.ok) outcomes.set(slug, { text: `Now ${result.data.status}.` });
     else outcomes.set(slug, { text: refusal(result), error: true });
     await load();
+  });
+}
+
+// A draft without participants may go (audited); it asks twice, as closing does.
+async function deleteDraft(slug, button) {
+  if (button.dataset.confirm !== "1") {
+    button.dataset.confirm = "1";
+    button.textContent = "Delete for good?";
+    showOutcome(slug, { text: "Deleting removes the draft and its text: click again to delete." });
+    setTimeout(() => { button.dataset.confirm = ""; button.textContent = "Delete"; }, 5000);
+    return;
+  }
+  await busy(button, async () => {
+    const result = await callApi(`/api/admin/studies/${encodeURIComponent(slug)}`, { method: "DELETE", csrf });
+    if (!result.ok) { showOutcome(slug, { text: `Not deleted: ${refusal(result)}`, error: true }); return; }
+    outcomes.delete(slug);
+    await load();
+    deletedNote.textContent = `Draft ${slug} deleted.`;
   });
 }
 

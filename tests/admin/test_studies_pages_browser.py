@@ -150,6 +150,16 @@ def test_new_study_from_text_and_its_refusal(admin_page: Any, live_study: LiveSt
     page.wait_for_selector("tr[data-slug='pasted-v1'][data-status='draft']")
     assert out.inner_text().startswith("Draft pasted-v1 made.")
     assert out.locator("a").get_attribute("href") == "/admin/studies/pasted-v1"
+    # a draft may be deleted (it asks twice); an open study offers no delete
+    assert row(page, FILE_STUDY).locator(f"[data-testid=delete-{FILE_STUDY}]").count() == 0
+    delete = row(page, "pasted-v1").locator("[data-testid=delete-pasted-v1]")
+    delete.click()
+    assert "click again" in row(page, "pasted-v1").locator("output").inner_text()
+    delete.click()
+    page.wait_for_selector("tr[data-slug='pasted-v1']", state="detached")
+    assert page.inner_text("[data-testid=deleted]") == "Draft pasted-v1 deleted."
+    with api(live_study) as c:
+        assert c.get("/api/admin/studies/pasted-v1").status_code == 404
     assert unexpected(page, "409 ") == []
 
 
