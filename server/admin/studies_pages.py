@@ -13,6 +13,7 @@ from fastapi.responses import HTMLResponse, Response
 from server.admin import designer_service, studies_service
 from server.admin.auth import AdminDep
 from server.deps import ReadDbDep, ServicesDep
+from server.errors import NotFound
 from server.jsonbody import StrictJsonRoute
 
 pages = APIRouter(prefix="/admin/studies", tags=["admin pages"], include_in_schema=False)
@@ -37,7 +38,16 @@ def designer_page(
 ) -> Response:
     """One study: its text (editable while a draft), the maze editor and the solver's preview
     (static/admin/designer.js)."""
-    study = studies_service.study_detail(db, slug)  # 404 for an unknown slug
+    try:
+        study = studies_service.study_detail(db, slug)
+    except NotFound:  # the list, with a 404 that does not repeat the URL's text
+        resp = services.templates.TemplateResponse(
+            request,
+            "admin/studies.html",
+            {"csrf_token": principal.csrf_token or "", "missing": True},
+        )
+        resp.status_code = 404
+        return resp
     editable = study["status"] == "draft" and not study["frozen"]
     return services.templates.TemplateResponse(
         request,

@@ -371,8 +371,11 @@ def test_a_frozen_study_is_read_only_with_its_preview(
     assert page.get_attribute("[data-testid=config-text]", "readonly") is not None
     assert page.locator("figure.condition[data-maze=S1]").count() == 6  # mdp_s, 4 x mdp_b, pred
     assert page.locator("figure.condition[data-maze=P1][data-condition=random]").count() == 1
-    page.goto(f"{live_study.base_url}/admin/studies/%3Cb%3Enone")
-    assert "<b>none" not in page.content()
+    resp = page.goto(f"{live_study.base_url}/admin/studies/%3Cb%3Enone-v9")
+    assert resp.status == 404
+    assert page.inner_text("[data-testid=missing-study]").startswith("No study has that id")
+    assert "none-v9" not in page.content()  # the URL's text is not printed back
+    page.wait_for_selector("#studies[data-ready]")  # the list below it
     assert unexpected(page, "404 ") == []
 
 
