@@ -6,7 +6,7 @@
 import { callApi, refusal } from "./api.js";
 import { findLayouts, PALETTE } from "./layouts.js";
 import { MazeEditor } from "./maze_editor.js";
-import { drawCondition, showRobot } from "./preview_draw.js";
+import { drawCondition, showRobot, stateSuffixes } from "./preview_draw.js";
 
 const VALIDATE_MS = 300; // debounce: one request per pause in typing
 const REDRAW_MS = 120;
@@ -283,8 +283,25 @@ async function solveData(gen) {
   }
 }
 
+// A grid whose states are more than a cell: the arrows of one state at a time (tank, heading).
+const stateChoice = q("state-choice");
+stateChoice.addEventListener("change", () => { if (solved) drawPreviews(solved); });
+
+function chooseStates(data) {
+  const first = Object.values(data.mazes || {}).map((m) => Object.values(m.conditions)[0]).find(Boolean);
+  const suffixes = first ? stateSuffixes(first) : [];
+  const label = stateChoice.closest("label");
+  label.hidden = suffixes.length === 0;
+  const values = [...stateChoice.options].map((o) => o.value);
+  if (values.join() !== suffixes.join()) {
+    stateChoice.replaceChildren(...suffixes.map((v) => Object.assign(document.createElement("option"), { value: v, textContent: v })));
+  }
+  return suffixes.length ? stateChoice.value : null;
+}
+
 function drawPreviews(data) {
   stopPlaying();
+  const state = chooseStates(data);
   const sections = Object.entries(data.mazes || {}).map(([maze, m]) => {
     const section = document.createElement("section");
     section.className = "maze-preview";
@@ -294,7 +311,7 @@ function drawPreviews(data) {
     const row = document.createElement("div");
     row.className = "conditions";
     for (const [key, condition] of Object.entries(m.conditions)) {
-      const figure = drawCondition(maze, key, m.layout, condition);
+      const figure = drawCondition(maze, key, m.layout, condition, state);
       const play = document.createElement("button");
       play.type = "button";
       play.className = "play";

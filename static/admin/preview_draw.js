@@ -8,6 +8,7 @@ const WALL = "#555555";
 // Expected visits, in discrete steps (white -> blue): a cell visited once per run is the darkest.
 const HEAT = [[0, "#ffffff"], [0.05, "#eaf1fa"], [0.2, "#c8dcf0"], [0.4, "#9dc0e4"], [0.7, "#6a9fd4"], [1, "#3d7cc0"]];
 const DIRS = { up: [0, -1], down: [0, 1], left: [-1, 0], right: [1, 0] };
+const TURNS = { turn_left: "↺", turn_right: "↻" };
 const MAX_PX = 260;
 const LARGE_CELLS = 2500; // above this (50 x 50), a canvas
 
@@ -32,7 +33,8 @@ function number(x, digits) {
 // SVG cells with tooltips, or for a large grid one canvas (tens of thousands of SVG elements per
 // figure would make the page crawl: 9 s to open a 200 x 200 maze's page, 4 s with the canvas)
 // under an SVG layer for the robot and its path.
-export function drawCondition(maze, key, rows, condition) {
+export function drawCondition(maze, key, rows, stateCondition, state = null) {
+  const condition = perCell(stateCondition, state);
   const height = rows.length;
   const width = Math.max(...rows.map((r) => r.length));
   const large = width * height > LARGE_CELLS;
@@ -83,7 +85,13 @@ export function drawCondition(maze, key, rows, condition) {
     const g = svg("g", { "data-cell": name, "data-actions": [...actions].sort().join(",") }, arrows);
     if (size < 8) continue; // too small to read: the data stays for the tests and the tooltip
     for (const a of actions) {
-      const [dx, dy] = DIRS[a] || [0, 0];
+      if (TURNS[a]) {
+        const t = svg("text", { x: cx + (a === "turn_left" ? -0.22 : 0.22) * size, y: cy, "text-anchor": "middle", "dominant-baseline": "central", "font-size": size * 0.45, stroke: "none" }, g);
+        t.textContent = TURNS[a];
+        continue;
+      }
+      if (!DIRS[a]) continue;
+      const [dx, dy] = DIRS[a];
       const len = size * 0.36;
       const [ex, ey] = [cx + dx * len, cy + dy * len];
       svg("line", { x1: cx, y1: cy, x2: ex, y2: ey }, g);
@@ -100,6 +108,36 @@ export function drawCondition(maze, key, rows, condition) {
 function pathAndRobot(root, size) {
   svg("polyline", { class: "path", fill: "none", stroke: "#d55e00", "stroke-width": Math.max(1.5, size / 8), "stroke-opacity": 0.8, points: "", "pointer-events": "none" }, root);
   svg("circle", { class: "robot", r: Math.max(2, size * 0.3), fill: "#d55e00", stroke: "#ffffff", visibility: "hidden", "data-role": "robot" }, root);
+}
+
+// The state suffixes of a grid whose solver states are more than a cell ("B8:full", "B10:N":
+// the firefighter's tank, the oriented robot's heading), in their first order; [] for a maze.
+export function stateSuffixes(condition) {
+  const seen = new Set();
+  for (const key of Object.keys(condition.cells || {})) {
+    const at = key.indexOf(":");
+    if (at > 0) seen.add(key.slice(at + 1));
+  }
+  return [...seen];
+}
+
+const HEADING_MOVE = { N: "up", E: "right", S: "down", W: "left" };
+
+// The condition per cell: visits summed over a cell's states (the expected visits of the cell),
+// and the actions of its `state` (an oriented robot's forward drawn as a move of that heading).
+function perCell(condition, state) {
+  const visits = {};
+  const cells = {};
+  for (const [key, v] of Object.entries(condition.visits || {})) {
+    const cell = key.split(":")[0];
+    visits[cell] = (visits[cell] || 0) + v;
+  }
+  for (const [key, actions] of Object.entries(condition.cells || {})) {
+    const [cell, suffix] = key.split(":");
+    if ((suffix ?? null) !== state) continue;
+    cells[cell] = actions.map((a) => (a === "forward" && HEADING_MOVE[suffix] ? HEADING_MOVE[suffix] : a));
+  }
+  return { ...condition, visits, cells };
 }
 
 function drawCanvas(rows, condition, size, width, height) {
