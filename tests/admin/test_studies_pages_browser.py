@@ -20,6 +20,7 @@ pytestmark = pytest.mark.browser
 
 SHORT_TEXT = SHORT.read_text(encoding="utf-8")
 FILE_STUDY = "short-v1"
+ORIENTED = SHORT.parent / "oriented.toml"
 
 
 @pytest.fixture(scope="module")
@@ -357,6 +358,39 @@ def test_a_long_solve_shows_progress_and_the_page_stays_usable(
     # a large grid is drawn on a canvas: every condition of S1, a figure each
     assert page.locator("figure.condition[data-maze=S1] canvas").count() == 6
     no_sideways_scroll(page)
+    assert unexpected(page) == []
+
+
+def test_an_oriented_grid_shows_the_arrows_of_a_chosen_heading(
+    admin_page: Any, live_study: LiveStudy
+) -> None:
+    page = admin_page
+    text = re.sub(
+        r'(?m)^id = "[^"]+"', 'id = "heading-v1"', ORIENTED.read_text(encoding="utf-8"), count=1
+    )
+    with api(live_study) as c:
+        assert c.post("/api/admin/studies", json={"config_toml": text}).status_code == 201
+        preview = c.get("/api/admin/studies/heading-v1/preview.json").json()
+    open_designer(page, live_study, "heading-v1")
+    choice = page.locator("[data-testid=state-choice]")
+    assert choice.locator("option").all_text_contents() == ["N", "E", "S", "W"]
+    maze = next(iter(preview["mazes"]))
+    condition = preview["mazes"][maze]["conditions"]["mdp_s"]
+    moves = {"N": "up", "E": "right", "S": "down", "W": "left"}
+
+    def expected(heading: str) -> dict[str, str]:
+        out = {}
+        for key, actions in condition["cells"].items():
+            cell, state = key.split(":")
+            if state == heading:
+                shown = [moves[heading] if a == "forward" else a for a in actions]
+                out[cell] = ",".join(sorted(shown))
+        return out
+
+    for heading in ("N", "E"):
+        choice.select_option(heading)
+        assert grid_actions(page, maze, "mdp_s") == expected(heading)
+    assert expected("N") != expected("E")
     assert unexpected(page) == []
 
 
