@@ -403,6 +403,7 @@ def test_a_frozen_study_is_read_only_with_its_preview(
     no_sideways_scroll(page)
     assert page.locator("[data-testid=save]").count() == 0
     assert page.get_attribute("[data-testid=config-text]", "readonly") is not None
+    assert page.input_value("[data-testid=config-text]") == SHORT_TEXT  # every byte, as stored
     assert page.locator("figure.condition[data-maze=S1]").count() == 6  # mdp_s, 4 x mdp_b, pred
     assert page.locator("figure.condition[data-maze=P1][data-condition=random]").count() == 1
     resp = page.goto(f"{live_study.base_url}/admin/studies/%3Cb%3Enone-v9")
