@@ -102,6 +102,17 @@ def test_error_line_of_a_practice_layout_and_a_key_that_is_nowhere() -> None:
     assert error_line(text, "mazes.S7", "no such table") is None
 
 
+def test_error_line_after_a_blank_first_layout_line_and_literal_quotes(c: TestClient) -> None:
+    # S1 in literal quotes, a blank line first (the parser skips it), the closing quotes on the
+    # last row's line; the error on the layout's line 2.
+    text = SHORT_TEXT.replace('layout = """\n#######', "layout = '''\n\n#######", 1)
+    text = text.replace('##...G#\n#######\n"""', "##...G#\n#######'''", 1)
+    text = text.replace("#S.#..#", "#S.#.?#", 1)
+    body = validate(c, text)
+    assert "S1: line 2, cell F3: unknown character '?'" in str(body["message"])
+    assert body["errors"][0]["line"] == line_of(text, "#S.#.?#")  # type: ignore[index]
+
+
 def test_validate_refuses_bad_bodies_and_anonymous(c: TestClient, app: FastAPI) -> None:
     r = c.post("/api/admin/studies/validate", json={"config_toml": ""}, headers=BEARER)
     assert r.status_code == 422

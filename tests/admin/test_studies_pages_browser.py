@@ -14,6 +14,7 @@ import httpx
 import pytest
 
 from server.app import create_app
+from server.study.config import load_config_text
 from tests.admin.conftest import BEARER, SHORT, LiveStudy, ThreadServer, make_settings
 
 pytestmark = pytest.mark.browser
@@ -185,6 +186,37 @@ def test_duplicate_and_pilot_link_from_the_list(admin_page: Any, live_study: Liv
     pilot = row(page, FILE_STUDY).locator("[data-testid=pilot-link]")
     pilot.wait_for()
     assert re.search(r"/\?participant=pilot-[^&]+&pilot=", pilot.get_attribute("href"))
+    assert unexpected(page) == []
+
+
+def test_the_pages_layouts_are_the_loaders_grids(admin_page: Any, live_study: LiveStudy) -> None:
+    """static/admin/layouts.js finds every layout the loader parses, row for row, at the text's
+    own lines: the shipped configs and the odd shapes a hand-written text has."""
+    page = admin_page
+    page.goto(f"{live_study.base_url}/admin/studies")
+    # literal quotes, a blank first line, the closing quotes on the last row's line
+    odd = SHORT_TEXT.replace('layout = """\n#######', "layout = '''\n\n#######", 1)
+    odd = odd.replace('##...G#\n#######\n"""', "##...G#\n#######'''", 1)
+    assert odd.count("'''") == 2
+    texts = [SHORT_TEXT, odd] + [
+        (SHORT.parent / name).read_text(encoding="utf-8")
+        for name in ("paper.toml", "firefighter.toml", "oriented.toml")
+    ]
+    for text in texts:
+        loaded = load_config_text(text, "x.toml")
+        found = page.evaluate(
+            "async (t) => (await import('/static/admin/layouts.js')).findLayouts(t)", text
+        )
+        by_name = {f["name"]: f for f in found}
+        lines = text.split("\n")
+        assert set(loaded.grids) <= set(by_name)
+        for name, grid in loaded.grids.items():
+            assert by_name[name]["rows"] == list(grid.rows), name
+            assert by_name[name]["kind"] == grid.kind
+            for row, at, tail in zip(
+                grid.rows, by_name[name]["lines"], by_name[name]["tails"], strict=True
+            ):
+                assert lines[at] == row + tail
     assert unexpected(page) == []
 
 
