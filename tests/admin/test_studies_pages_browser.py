@@ -100,9 +100,11 @@ def test_studies_page_lists_studies_and_changes_status(
     assert file_row.get_attribute("data-status") == "open"
     assert "1 completed" in file_row.locator("td.counts").inner_text()
     time = file_row.locator("time")
-    assert time.get_attribute("title").endswith("UTC") or " UTC · local " in time.get_attribute(
-        "title"
+    created = live_study.query(
+        "SELECT created_at FROM study_registry WHERE slug = ?", (FILE_STUDY,)
     )
+    utc = str(created[0]["created_at"]).replace("T", " ")[:19]
+    assert time.get_attribute("title").startswith(f"{utc} UTC · local ")  # the exact UTC on hover
     assert re.match(r"^(just now|\d+ min ago)$", time.inner_text())
 
     # A draft: only "Open"; open: pause and close; paused: open again and close; closed: none.
