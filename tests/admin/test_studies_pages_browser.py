@@ -184,6 +184,14 @@ def test_duplicate_and_pilot_link_from_the_list(admin_page: Any, live_study: Liv
     with api(live_study) as c:
         text = c.get(f"/api/admin/studies/{made}").json()["config_toml"]
     assert f'id = "{made}"' in text
+    # the "New study" form's copy: the chosen study duplicated, the outcome beside that form
+    page.select_option("[data-role=copy-of]", FILE_STUDY)
+    page.click("[data-testid=duplicate-selected]")
+    out = page.locator("[data-testid=copy-outcome]")
+    out.locator("[data-testid=new-draft-link]").wait_for()
+    second = out.locator("a").get_attribute("href").rsplit("/", 1)[1]
+    assert second != made
+    wait_status(page, second, "draft")
     row(page, FILE_STUDY).locator(f"[data-testid=pilot-{FILE_STUDY}]").click()
     pilot = row(page, FILE_STUDY).locator("[data-testid=pilot-link]")
     pilot.wait_for()
