@@ -64,6 +64,7 @@ function row(study) {
   const tr = el("tr", { "data-slug": study.slug, "data-status": study.status });
   const name = el("td");
   name.append(el("a", { href: `/admin/studies/${encodeURIComponent(study.slug)}`, "data-testid": "study-link" }, study.slug));
+  name.append(" ", el("a", { href: `/admin/studies/${encodeURIComponent(study.slug)}/dashboard`, class: "small", "data-testid": "dashboard-link" }, "dashboard"));
   name.append(el("br"), el("small", {}, `${study.source} · ${study.created_by}`));
   const status = el("td", { "data-testid": "study-status" });
   status.append(el("span", { class: `status status-${study.status}` }, study.status));

@@ -16,6 +16,7 @@ import pytest
 from server.app import create_app
 from server.study.config import load_config_text
 from tests.admin.conftest import BEARER, SHORT, LiveStudy, ThreadServer, make_settings
+from tests.admin.test_auth import flat_routes
 
 pytestmark = pytest.mark.browser
 
@@ -54,7 +55,8 @@ def make_draft(study: LiveStudy, slug: str) -> str:
 def has_route(study: LiveStudy, method: str, path: str) -> bool:
     app = study.app  # type: ignore[attr-defined]
     return any(
-        getattr(r, "path", None) == path and method in getattr(r, "methods", ()) for r in app.routes
+        getattr(r, "path", None) == path and method in (getattr(r, "methods", None) or ())
+        for r in flat_routes(app)
     )
 
 
@@ -97,6 +99,12 @@ def test_studies_page_lists_studies_and_changes_status(
     slugs = page.locator("tr[data-slug]").evaluate_all("rs => rs.map(r => r.dataset.slug)")
     assert slugs[:1] == [FILE_STUDY] and "list-a-v1" in slugs
     file_row = row(page, FILE_STUDY)
+    assert file_row.locator("[data-testid=study-link]").get_attribute("href") == (
+        f"/admin/studies/{FILE_STUDY}"
+    )
+    assert file_row.locator("[data-testid=dashboard-link]").get_attribute("href") == (
+        f"/admin/studies/{FILE_STUDY}/dashboard"
+    )
     assert file_row.get_attribute("data-status") == "open"
     assert "1 completed" in file_row.locator("td.counts").inner_text()
     time = file_row.locator("time")
@@ -467,7 +475,6 @@ def test_preview_as_participant_opens_the_pilot_in_a_new_tab(
         page.click("[data-testid=preview-as-participant]")
     tab = opened.value
     tab.wait_for_url(re.compile(r"/s/pilot-v1/\?participant=pilot-[^&]+&pilot="))
-    tab.wait_for_load_state()
-    assert tab.locator("body").inner_text().strip()
+    tab.get_by_text("Test consent.").wait_for()  # the draft's own consent, a pilot's run
     assert page.inner_text("[data-testid=outcome]") == "A pilot session opened in a new tab."
     assert unexpected(page) == []
