@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -114,6 +115,12 @@ def test_studies_page_lists_studies_and_changes_status(
     utc = str(created[0]["created_at"]).replace("T", " ")[:19]
     assert time.get_attribute("title").startswith(f"{utc} UTC · local ")  # the exact UTC on hover
     assert re.match(r"^(just now|\d+ min ago)$", time.inner_text())
+
+    # Its TOML downloads as the stored text, byte for byte.
+    with page.expect_download() as download:
+        file_row.locator(f"[data-testid=toml-{FILE_STUDY}]").click()
+    assert download.value.suggested_filename == f"{FILE_STUDY}.toml"
+    assert Path(download.value.path()).read_text(encoding="utf-8") == SHORT_TEXT
 
     # A draft: only "Open"; open: pause and close; paused: open again and close; closed: none.
     draft = row(page, "list-a-v1")
