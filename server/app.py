@@ -22,7 +22,7 @@ from starlette.concurrency import run_in_threadpool
 
 from server import health, middleware
 from server.admin import api as admin_api
-from server.admin import auth
+from server.admin import auth, studies_pages
 from server.admin import jobs as admin_jobs
 from server.admin import pages as admin_pages
 from server.admin import studies as admin_studies
@@ -235,6 +235,7 @@ def create_app(settings: Settings, *, freeze_gc: bool = False) -> FastAPI:
     app.include_router(
         admin_api.study_router, prefix=admin_api.STUDY_PREFIXES[1], include_in_schema=False
     )
+    app.include_router(studies_pages.router)  # before /{slug}: POST /validate is its own route
     app.include_router(admin_studies.router)
     app.include_router(admin_jobs.router)
     app.include_router(health.router)

@@ -145,6 +145,7 @@ def test_bearer_token_reaches_every_get_route(client: TestClient, admin_app: Fas
         "/api/admin/studies/{slug}": "short-v1",
         "/api/admin/studies/{slug}/preview.json": "short-v1",
     }
+    queries = {"/api/admin/studies/{slug}/sample.json": "?maze=S1&condition=mdp_s&seed=1"}
     for method, path in admin_routes(admin_app):
         if method != "GET" or (method, path) in PUBLIC_ROUTES:
             continue
@@ -153,7 +154,7 @@ def test_bearer_token_reaches_every_get_route(client: TestClient, admin_app: Fas
         default_path = path.replace("/api/admin/studies/{slug}/", "/api/admin/")
         url = re.sub(
             r"\{[^}]+\}", values.get(default_path, sid), path.replace("{slug}", "short-v1")
-        )
+        ) + queries.get(path, "")
         r = client.get(url, headers=BEARER)
         assert r.status_code == 200, f"{path}: {r.status_code} {r.text[:200]}"
 
