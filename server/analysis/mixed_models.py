@@ -200,25 +200,28 @@ def mixed_log_rt(counted: pd.DataFrame, conditions: Sequence[str]) -> dict[str, 
     result = _fit(lambda: model.fit(reml=True, method=list(LMM_METHOD)), out)
     if result is None:
         return out
-    ci = result.conf_int(alpha=0.05)
-    for name in result.fe_params.index:
-        est, se = float(result.fe_params[name]), float(result.bse_fe[name])
-        lo, hi = float(ci.loc[name, 0]), float(ci.loc[name, 1])
-        out["coefficients"].append(
-            {
-                "term": name,
-                "condition": _term_condition(name),
-                "estimate": finite(est),
-                "se": finite(se),
-                "z": finite(result.tvalues[name]),
-                "p": finite(result.pvalues[name]),
-                "ci_low": finite(lo),
-                "ci_high": finite(hi),
-                "ratio": finite(math.exp(est)),
-                "ratio_ci_low": finite(math.exp(lo)),
-                "ratio_ci_high": finite(math.exp(hi)),
-            }
-        )
+    # A singular fit has a covariance with a negative diagonal: its standard errors, CIs and
+    # p-values come out NaN (numpy warns), reported below as a singular fit, never a crash.
+    with np.errstate(invalid="ignore"):
+        ci = result.conf_int(alpha=0.05)
+        for name in result.fe_params.index:
+            est, se = float(result.fe_params[name]), float(result.bse_fe[name])
+            lo, hi = float(ci.loc[name, 0]), float(ci.loc[name, 1])
+            out["coefficients"].append(
+                {
+                    "term": name,
+                    "condition": _term_condition(name),
+                    "estimate": finite(est),
+                    "se": finite(se),
+                    "z": finite(result.tvalues[name]),
+                    "p": finite(result.pvalues[name]),
+                    "ci_low": finite(lo),
+                    "ci_high": finite(hi),
+                    "ratio": finite(math.exp(est)),
+                    "ratio_ci_low": finite(math.exp(lo)),
+                    "ratio_ci_high": finite(math.exp(hi)),
+                }
+            )
     names = list(model.exog_vc.names)
     out["variance"] = {n: finite(v) for n, v in zip(names, result.vcomp, strict=True)}
     out["variance"]["residual"] = finite(result.scale)

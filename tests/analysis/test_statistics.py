@@ -18,6 +18,7 @@ from statsmodels.genmod.bayes_mixed_glm import BinomialBayesMixedGLM
 from statsmodels.stats.multitest import multipletests
 from statsmodels.tools.sm_exceptions import ConvergenceWarning
 
+from server.analysis.mixed_models import mixed_log_rt
 from server.analysis.paper import AnalysisOptions, StepRow, TrajectoryRow, table1
 from server.analysis.statistics import (
     Design,
@@ -433,3 +434,25 @@ def test_bad_input_is_refused() -> None:
         prediction_frame(bad)
     with pytest.raises(ValueError, match="kind"):
         Design("crossover", CONDITIONS)
+
+
+def test_a_singular_mixed_fit_is_reported_not_raised(
+    within_csv: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A covariance with a negative diagonal (a fit at the boundary: it happened on simulated
+    participants) gives NaN standard errors: the analysis reports a singular fit, it does not
+    fail (under this suite's warnings-as-errors, numpy's sqrt warning was an exception)."""
+    from statsmodels.regression.mixed_linear_model import MixedLMResults
+
+    fitted = MixedLMResults.cov_params
+
+    def negative(self: Any, *args: Any, **kwargs: Any) -> Any:
+        return -abs(fitted(self, *args, **kwargs))
+
+    monkeypatch.setattr(MixedLMResults, "cov_params", negative)
+    rows = counted(within_csv)
+    rows["condition"] = rows["policy"]
+    got = mixed_log_rt(rows, CONDITIONS)
+    assert got["error"] == "singular fit: a fixed effect has no finite standard error"
+    assert got["coefficients"] and all(c["se"] is None for c in got["coefficients"])
+    assert all(c["estimate"] is not None for c in got["coefficients"])
