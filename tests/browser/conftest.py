@@ -157,9 +157,22 @@ def short_server(live_servers: Callable[[Path], LiveServer]) -> LiveServer:
     return live_servers(SHORT_CONFIG)
 
 
+# The paper's config with a 40 ms move delay instead of 300: the same mazes, policies, blocks and
+# screens, and the whole run in about a third of the time (the delay is most of a run's length;
+# it is the one thing this run does not test: test_rt_accuracy and the short study keep 300).
+PAPER_MOVE_DELAY_MS = 40
+
+
 @pytest.fixture
-def paper_server(live_servers: Callable[[Path], LiveServer]) -> LiveServer:
-    return live_servers(PAPER_CONFIG)
+def paper_server(
+    live_servers: Callable[[Path], LiveServer], tmp_path_factory: pytest.TempPathFactory
+) -> LiveServer:
+    text = PAPER_CONFIG.read_text(encoding="utf-8")
+    fast = text.replace("move_delay_ms = 300 ", f"move_delay_ms = {PAPER_MOVE_DELAY_MS} ", 1)
+    assert fast != text, "paper.toml's move_delay_ms line changed: update this fixture"
+    config = tmp_path_factory.mktemp("paper") / "paper-fast.toml"
+    config.write_text(fast, encoding="utf-8")
+    return live_servers(config)
 
 
 # --- Playwright -----------------------------------------------------------------------------------
