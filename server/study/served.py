@@ -31,8 +31,7 @@ class UnknownStudy(LookupError):
 
 @dataclass
 class _Served:
-    runtime: StudyRuntime | None
-    content_hash: str | None
+    runtime: StudyRuntime  # its content_hash is the registry text's it was built from
     checked_at: float
 
 
@@ -65,16 +64,15 @@ class ServedStudies:
 
     def put(self, runtime: StudyRuntime) -> None:
         """A runtime solved at startup (another file of APP_STUDY_CONFIG's folder)."""
-        self._served[runtime.config_id] = _Served(runtime, runtime.content_hash, time.monotonic())
+        self._served[runtime.config_id] = _Served(runtime, time.monotonic())
 
     async def runtime(self, slug: str) -> StudyRuntime:
         """The runtime of `slug`; UnknownStudy when the registry has no such study."""
         if self.default is not None and slug == self.default.config_id:
             return self.default
         hit = self._served.get(slug)
-        if hit is not None and hit.runtime is not None:
-            if time.monotonic() - hit.checked_at < CHECK_EVERY_S:
-                return hit.runtime
+        if hit is not None and time.monotonic() - hit.checked_at < CHECK_EVERY_S:
+            return hit.runtime
         lock = self._locks.setdefault(slug, asyncio.Lock())
         async with lock:
             return await run_in_threadpool(self.refresh, slug)
@@ -82,22 +80,22 @@ class ServedStudies:
     def refresh(self, slug: str) -> StudyRuntime:
         """The slug's runtime, rebuilt if its registry text changed (blocking: a solve)."""
         with self._sessionmaker() as db:
+            # The recheck reads the hash and status only; the text (up to 2 MB) when it changed.
             row = db.execute(
-                select(StudyEntry.content_hash, StudyEntry.status, StudyEntry.config_text).where(
-                    StudyEntry.slug == slug
-                )
+                select(StudyEntry.content_hash, StudyEntry.status).where(StudyEntry.slug == slug)
             ).one_or_none()
             if row is None:
                 self._served.pop(slug, None)
                 raise UnknownStudy(slug)
-            content_hash, status, text = row
+            content_hash, status = row
             hit = self._served.get(slug)
-            if hit is not None and hit.runtime is not None and hit.content_hash == content_hash:
+            if hit is not None and hit.runtime.content_hash == content_hash:
                 hit.checked_at = time.monotonic()
                 return hit.runtime
             t0 = time.perf_counter()
-            loaded = load_config_text(text, f"{slug}.toml")
+            text = db.scalar(select(StudyEntry.config_text).where(StudyEntry.slug == slug))
+            loaded = load_config_text(text or "", f"{slug}.toml")
             runtime = solved_runtime(db, loaded, draft=status == StudyStatus.DRAFT)
         log.info("study %s served (solved in %.2f s)", slug, time.perf_counter() - t0)
-        self._served[slug] = _Served(runtime, content_hash, time.monotonic())
+        self._served[slug] = _Served(runtime, time.monotonic())
         return runtime

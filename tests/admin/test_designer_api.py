@@ -18,6 +18,7 @@ from server.app import create_app
 from server.study.config import load_config_text
 from server.study.runtime import solve_all
 from tests.admin.conftest import BEARER, SHORT, login, make_settings, new_client
+from tests.admin.test_studies_api import variant
 
 SHORT_TEXT = SHORT.read_text(encoding="utf-8")
 LINES = SHORT_TEXT.split("\n")
@@ -28,10 +29,6 @@ def line_of(text: str, needle: str) -> int:
     found = [i + 1 for i, line in enumerate(text.split("\n")) if line.strip() == needle]
     assert len(found) == 1, (needle, found)
     return found[0]
-
-
-def draft(study_id: str) -> str:
-    return SHORT_TEXT.replace('id = "short-v1"', f'id = "{study_id}"', 1)
 
 
 @pytest.fixture
@@ -132,7 +129,7 @@ def test_validate_refuses_bad_bodies_and_anonymous(c: TestClient, app: FastAPI) 
 
 
 def test_sample_is_the_sessions_sampling_of_the_stored_text(c: TestClient) -> None:
-    text = draft("sample-v1")
+    text = variant("sample-v1")
     assert (
         c.post("/api/admin/studies", json={"config_toml": text}, headers=BEARER).status_code == 201
     )
@@ -169,7 +166,7 @@ def test_sample_is_the_sessions_sampling_of_the_stored_text(c: TestClient) -> No
 def test_sample_refusals(c: TestClient) -> None:
     assert (
         c.post(
-            "/api/admin/studies", json={"config_toml": draft("s-v1")}, headers=BEARER
+            "/api/admin/studies", json={"config_toml": variant("s-v1")}, headers=BEARER
         ).status_code
         == 201
     )

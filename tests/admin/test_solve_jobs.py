@@ -89,23 +89,10 @@ def random_maze(side: int, seed: int = 0) -> str:
     return "\n".join("".join(row) for row in grid)
 
 
-@pytest.fixture(
-    scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)]
-)
-def db_url(
-    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[str]:
-    """One database per backend for the module (its apps share it)."""
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path_factory.mktemp('jobs') / 'jobs.sqlite3'}"
-        return
-    server = request.getfixturevalue("postgres_server")
-    name = f"jobs_{uuid.uuid4().hex[:12]}"
-    server.admin(f'CREATE DATABASE "{name}"')
-    try:
-        yield server.url(name)
-    finally:
-        server.admin(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+@pytest.fixture(scope="module")
+def db_url(module_database_url: str) -> str:
+    """One database per backend for the module (its apps share it): tests/conftest.py's."""
+    return module_database_url
 
 
 @pytest.fixture(scope="module")
