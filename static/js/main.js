@@ -75,10 +75,14 @@ function watchPage(protocol) {
     logEvent("online");
     outbox.kick();
   });
+  // Each fullscreenchange is one change, but it can be handled after the next change has
+  // happened (entered and left within a frame), when document.fullscreenElement already says
+  // "out": the direction comes from counting the changes, not from the state at handling time.
+  let inFullscreen = document.fullscreenElement !== null;
   document.addEventListener("fullscreenchange", () => {
-    const inFullscreen = document.fullscreenElement !== null;
+    inFullscreen = !inFullscreen;
     logEvent(inFullscreen ? "fullscreen_enter" : "fullscreen_exit");
-    fullscreenButton.hidden = inFullscreen || !protocol.fullscreen;
+    fullscreenButton.hidden = document.fullscreenElement !== null || !protocol.fullscreen;
   });
   if (protocol.fullscreen && document.fullscreenEnabled) {
     fullscreenButton.hidden = false;

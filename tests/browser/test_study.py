@@ -352,6 +352,15 @@ def test_page_events_are_logged_and_completion_redirects(
     page.wait_for_function("() => document.fullscreenElement !== null")
     page.evaluate("() => document.exitFullscreen()")
     page.wait_for_function("() => document.fullscreenElement === null")
+    # The race CI once met: entered and left so fast that both changes were handled after the
+    # exit, when document.fullscreenElement was already null. Two change events handled in that
+    # state must still read as one enter and one exit.
+    page.evaluate(
+        """() => {
+        document.dispatchEvent(new Event('fullscreenchange'));
+        document.dispatchEvent(new Event('fullscreenchange'));
+      }"""
+    )
     # Headless Chromium never loses focus or visibility by itself: the browser's own events are
     # dispatched, and the page must log each of them.
     page.evaluate(
@@ -385,6 +394,7 @@ def test_page_events_are_logged_and_completion_redirects(
         "visibility_visible",
     ):
         assert kind in kinds, (kind, kinds)
-    assert kinds.index("fullscreen_enter") < kinds.index("fullscreen_exit")
+    fullscreen = [kind for kind in kinds if kind.startswith("fullscreen_")]
+    assert fullscreen == ["fullscreen_enter", "fullscreen_exit"] * 2, kinds
     assert kinds.index("visibility_hidden") < kinds.index("visibility_visible")
     assert not page.js_errors
