@@ -80,14 +80,26 @@ def recent_audit(db: Session, limit: int = 50) -> list[AuditRecord]:
 def dashboard_sessions(db: Session, slug: str | None = None) -> list[dict[str, Any]]:
     """One dict per session (of one slug's studies, or of all): identity, status, assignment,
     progress, last prediction, blur count."""
+    # The progress columns read only the sessions shown: one study's dashboard must not cost
+    # the whole database's trials and predictions.
+    shown = (
+        select(ParticipantSession.id)
+        .join(Participant, ParticipantSession.participant_id == Participant.id)
+        .join(Study, Participant.study_id == Study.id)
+    )
+    if slug is not None:
+        shown = shown.where(Study.config_id == slug)
     answered = dict(
         db.execute(
-            select(Prediction.trajectory_id, func.count()).group_by(Prediction.trajectory_id)
+            select(Prediction.trajectory_id, func.count())
+            .where(Prediction.session_id.in_(shown))
+            .group_by(Prediction.trajectory_id)
         ).all()
     )
-    blurs = tables.blur_counts(db)
+    blurs = tables.blur_counts(db, shown)
     trajs: dict[int, list[Trial]] = defaultdict(list)
-    for t in db.scalars(select(Trial).order_by(Trial.session_id, Trial.id)):
+    trials = select(Trial).where(Trial.session_id.in_(shown))
+    for t in db.scalars(trials.order_by(Trial.session_id, Trial.id)):
         trajs[t.session_id].append(t)
     q = (
         select(ParticipantSession, Participant, Study, Assignment)

@@ -54,7 +54,9 @@ def replace_study(slug: str, body: service.StudyIn, db: DbDep, principal: AdminD
 def study_preview(slug: str, services: ServicesDep, principal: AdminDep) -> dict[str, Any]:
     """Every maze x condition solved: epsilon-optimal cells (as `python -m solver policy
     --json`), err_p, steps, visit probabilities."""
-    return service.study_preview(services.read_sessionmaker, slug)
+    return service.study_preview(
+        services.read_sessionmaker, slug, services.settings.solve_max_cells
+    )
 
 
 @router.post("/{slug}/duplicate", status_code=201)

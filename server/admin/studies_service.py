@@ -16,6 +16,7 @@ from server.errors import FieldError, NotFound
 from server.study import catalog
 from server.study.config import ConfigError, LoadedConfig, load_config_text
 from server.study.duplicate import next_slug, with_study_id
+from server.study.jobs import check_size
 from server.study.preview import preview
 
 # What stands for the file in the errors of a text sent to the API ("config_toml: [mazes.M1] ...").
@@ -181,9 +182,13 @@ def delete_study(db: Session, actor: str, slug: str) -> dict[str, Any]:
     return {"slug": slug, "deleted": True}
 
 
-def study_preview(sessionmaker: SessionMaker[Session], slug: str) -> dict[str, Any]:
+def study_preview(
+    sessionmaker: SessionMaker[Session], slug: str, max_cells: int
+) -> dict[str, Any]:
     """The solver's view of every maze x condition of the study (solved here, off the event
-    loop: the route is sync, so it runs in the threadpool)."""
+    loop: the route is sync, so it runs in the threadpool). The solve jobs' size limit holds
+    here too: 422 (SolveTooLarge) beyond APP_SOLVE_MAX_CELLS."""
     with sessionmaker() as db:
         loaded = _loaded(_entry(db, slug))
+    check_size(loaded, max_cells)
     return preview(loaded)

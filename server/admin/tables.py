@@ -65,15 +65,13 @@ def _sessions_join(q: Any, base: Any, session_col: Any) -> Any:
     )
 
 
-def blur_counts(db: Session) -> dict[int, int]:
-    """Blur and hidden-page events per session id: the data-quality flag's count."""
-    return dict(
-        db.execute(
-            select(PageEvent.session_id, func.count())
-            .where(PageEvent.kind.in_(BLUR_KINDS))
-            .group_by(PageEvent.session_id)
-        ).all()
-    )
+def blur_counts(db: Session, sessions: Any = None) -> dict[int, int]:
+    """Blur and hidden-page events per session id: the data-quality flag's count (of the
+    sessions a select of their ids names, else of all)."""
+    q = select(PageEvent.session_id, func.count()).where(PageEvent.kind.in_(BLUR_KINDS))
+    if sessions is not None:
+        q = q.where(PageEvent.session_id.in_(sessions))
+    return dict(db.execute(q.group_by(PageEvent.session_id)).all())
 
 
 def iter_predictions(

@@ -182,6 +182,10 @@ def test_unknown_study_and_job_are_404_and_a_too_large_study_422(c: TestClient) 
     detail = r.json()["detail"]
     assert "S1: 200 x 200 cells x 6" in detail and "APP_SOLVE_MAX_CELLS" in detail, detail
     assert "100,000" in detail
+    # The synchronous preview.json keeps the same limit: a request must not solve it in a
+    # request thread either.
+    r = c.get(f"/api/admin/studies/{slug}/preview.json", headers=BEARER)
+    assert r.status_code == 422 and r.json()["detail"] == detail, r.text
 
 
 def test_a_running_job_is_reused_409s_and_predictions_still_answered(

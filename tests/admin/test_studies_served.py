@@ -109,6 +109,15 @@ def test_one_browser_takes_part_in_two_studies(served: FastAPI) -> None:
     assert second["session_id"] not in {r["session_id"] for r in theirs}
     predictions = sessions_csv(admin, f"/api/admin/studies/{SECOND}/export/predictions.csv")
     assert {r["session_id"] for r in predictions} == {second["session_id"]}
+    # Each dashboard's progress columns count that session's own prediction, and only it.
+    for url, state in (
+        ("/api/admin/status.json", default),
+        (f"/api/admin/studies/{SECOND}/status.json", second),
+    ):
+        rows = admin.get(url, headers=BEARER).json()["sessions"]
+        mine = [row for row in rows if row["session_id"] == state["session_id"]]
+        assert len(mine) == 1 and mine[0]["answered"] == 1, rows
+        assert mine[0]["total"] == sum(t["steps"] for t in state["trials"]), rows
 
 
 def test_a_cookie_of_one_study_is_no_session_of_another(served: FastAPI) -> None:
