@@ -182,9 +182,7 @@ def delete_study(db: Session, actor: str, slug: str) -> dict[str, Any]:
     return {"slug": slug, "deleted": True}
 
 
-def study_preview(
-    sessionmaker: SessionMaker[Session], slug: str, max_cells: int
-) -> dict[str, Any]:
+def study_preview(sessionmaker: SessionMaker[Session], slug: str, max_cells: int) -> dict[str, Any]:
     """The solver's view of every maze x condition of the study (solved here, off the event
     loop: the route is sync, so it runs in the threadpool). The solve jobs' size limit holds
     here too: 422 (SolveTooLarge) beyond APP_SOLVE_MAX_CELLS."""
