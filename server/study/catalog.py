@@ -97,11 +97,17 @@ def add_draft(db: Session, loaded: LoadedConfig, actor: str) -> StudyEntry:
 def replace_text(db: Session, entry: StudyEntry, loaded: LoadedConfig) -> None:
     """A draft's new text (flushed); 409 unless it is a draft without a consented session."""
     check_editable(db, entry)
-    if loaded.content_hash != entry.content_hash:
+    # A browser's textarea turns CRLF into LF: the same lines with other line ends are the same
+    # text, and the stored one (its bytes, its hash) is kept.
+    if _lines(loaded.text) != _lines(entry.config_text):
         entry.config_text, entry.content_hash = loaded.text, loaded.content_hash
         entry.version += 1
     entry.updated_at = utcnow()
     db.flush()
+
+
+def _lines(text: str) -> str:
+    return text.replace("\r\n", "\n")
 
 
 def check_editable(db: Session, entry: StudyEntry) -> None:

@@ -168,6 +168,17 @@ def test_put_replaces_a_draft_never_with_invalid_text(app: FastAPI, c: TestClien
     kept = detail(c, "short-v2")
     assert (kept["config_toml"], kept["version"]) == (renamed, 2)
     assert [a[1] for a in audits(app, "short-v2")] == ["study_create", "study_edit"]
+    # The same lines with other line ends (a textarea's CRLF -> LF) are no edit: the stored
+    # text, its version and its hash are kept.
+    crlf = variant("short-v7").replace("\n", "\r\n")
+    c.post("/api/admin/studies", headers=BEARER, json={"config_toml": crlf})
+    before = detail(c, "short-v7")
+    r = c.put("/api/admin/studies/short-v7", headers=BEARER,
+              json={"config_toml": crlf.replace("\r\n", "\n")})  # fmt: skip
+    assert r.status_code == 200 and r.json()["version"] == 1, r.text
+    after = detail(c, "short-v7")
+    assert (after["config_toml"], after["content_hash"]) == (crlf, before["content_hash"])
+    assert [a[1] for a in audits(app, "short-v7")] == ["study_create"]
     # The file study is open, not a draft: 409, whatever the text.
     r = c.put("/api/admin/studies/short-v1", headers=BEARER, json={"config_toml": SHORT_TEXT})
     assert r.status_code == 409 and "not a draft" in r.json()["detail"]
