@@ -29,6 +29,7 @@ from server.admin import studies as admin_studies
 from server.admin.throttle import make_throttles
 from server.db import engine as dbengine
 from server.db import faults
+from server.db.models import StudyStatus
 from server.db.writer import CommitFailed, Writer
 from server.deps import Services
 from server.errors import FieldError, Incomplete, StoreError, TooManyRequests
@@ -79,6 +80,23 @@ def file_runtime(services: Services, loaded: LoadedConfig) -> StudyRuntime:
     return runtime
 
 
+def warn_of_retired_files(services: Services, named: set[str]) -> None:
+    """A file study no longer named by APP_STUDY_CONFIG is still served from its stored text
+    (links already sent keep working, its data stays): say so at every start, so that it is
+    closed on purpose rather than left open by accident."""
+    with services.sessionmaker() as db:
+        for entry in catalog.entries(db):
+            if entry.source == catalog.SOURCE_FILE and entry.slug not in named:
+                if entry.status in (StudyStatus.OPEN, StudyStatus.PAUSED):
+                    log.warning(
+                        "study %s came from a file APP_STUDY_CONFIG no longer names; it is "
+                        "still %s and served from its stored text (close it on /admin/studies "
+                        "to stop it)",
+                        entry.slug,
+                        entry.status,
+                    )
+
+
 def startup(
     services: Services, loaded: LoadedConfig, others: Sequence[LoadedConfig] = ()
 ) -> StudyRuntime:
@@ -89,6 +107,7 @@ def startup(
     for other in others:
         assert services.served is not None
         services.served.put(file_runtime(services, other))
+    warn_of_retired_files(services, {loaded.config_id, *(o.config_id for o in others)})
     auth.bootstrap_admin(services.sessionmaker, services.settings)
     log.info(
         "study %s (sha256 %s…) ready, database %s",

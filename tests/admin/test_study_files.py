@@ -72,3 +72,20 @@ def test_a_folder_that_cannot_be_served_stops_the_start(tmp_path: Path) -> None:
     empty.mkdir()
     with pytest.raises(ConfigError, match="the folder holds no .toml study config"):
         create_app(make_settings(tmp_path, empty))
+
+
+def test_a_file_taken_out_of_the_folder_is_still_served_and_named_at_start(
+    tmp_path: Path, database_url: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    folder = study_folder(tmp_path)
+    with TestClient(create_app(make_settings(tmp_path, folder, database_url=database_url))):
+        pass
+    (folder / "b-second.toml").unlink()
+    app = create_app(make_settings(tmp_path, folder, database_url=database_url))
+    with caplog.at_level("WARNING", logger="server.app"), TestClient(app):
+        # Links already sent keep working: the study is served from its stored text ...
+        assert title_at(new_client(app), "/s/short-b-v1") == "The folder's second"
+    # ... and every start says so, naming it and how to stop it.
+    warned = [r.getMessage() for r in caplog.records if "no longer names" in r.getMessage()]
+    assert len(warned) == 1 and warned[0].startswith("study short-b-v1 came from a file"), warned
+    assert "still open" in warned[0] and "close it on /admin/studies" in warned[0]
