@@ -92,7 +92,7 @@ def status_data(
     now = utcnow()
     minutes = abandon_minutes or runtime.config.study.abandon_after_minutes
     sessions = store.dashboard_sessions(db, runtime.config_id)  # the dashboard is per study
-    rts = store.session_rts(db)
+    rts = store.session_rts(db, runtime.config_id)
     manual = store.manual_exclusions_in_force(db)
     counted = {s["session_pk"] for s in sessions if include_pilot or not s["pilot"]}
     pk_to_pub = {s["session_pk"]: s["session_id"] for s in sessions}

@@ -77,18 +77,22 @@ def recent_audit(db: Session, limit: int = 50) -> list[AuditRecord]:
 # ---- dashboard --------------------------------------------------------------------------------
 
 
+def _session_ids(slug: str | None) -> Any:
+    """A select of the session pks of one slug's studies (of every study for None)."""
+    q = (
+        select(ParticipantSession.id)
+        .join(Participant, ParticipantSession.participant_id == Participant.id)
+        .join(Study, Participant.study_id == Study.id)
+    )
+    return q if slug is None else q.where(Study.config_id == slug)
+
+
 def dashboard_sessions(db: Session, slug: str | None = None) -> list[dict[str, Any]]:
     """One dict per session (of one slug's studies, or of all): identity, status, assignment,
     progress, last prediction, blur count."""
     # The progress columns read only the sessions shown: one study's dashboard must not cost
     # the whole database's trials and predictions.
-    shown = (
-        select(ParticipantSession.id)
-        .join(Participant, ParticipantSession.participant_id == Participant.id)
-        .join(Study, Participant.study_id == Study.id)
-    )
-    if slug is not None:
-        shown = shown.where(Study.config_id == slug)
+    shown = _session_ids(slug)
     answered = dict(
         db.execute(
             select(Prediction.trajectory_id, func.count())
@@ -142,8 +146,11 @@ def dashboard_sessions(db: Session, slug: str | None = None) -> list[dict[str, A
     return out
 
 
-def session_rts(db: Session) -> dict[int, list[tuple[int, int, int, float]]]:
-    """Test-phase (block, maze_position, step, rt_ms) per session pk, in presentation order."""
+def session_rts(
+    db: Session, slug: str | None = None
+) -> dict[int, list[tuple[int, int, int, float]]]:
+    """Test-phase (block, maze_position, step, rt_ms) per session pk, in presentation order (of
+    one slug's sessions, or of all)."""
     out: dict[int, list[tuple[int, int, int, float]]] = defaultdict(list)
     q = (
         select(
@@ -157,6 +164,8 @@ def session_rts(db: Session) -> dict[int, list[tuple[int, int, int, float]]]:
         .where(Trial.phase == "test")
         .order_by(Prediction.session_id, Trial.block, Trial.maze_position, Prediction.step)
     )
+    if slug is not None:
+        q = q.where(Prediction.session_id.in_(_session_ids(slug)))
     for sid, block, pos, step, rt in db.execute(q).yield_per(tables.YIELD_PER):
         out[sid].append((block, pos, step, rt))
     return out

@@ -64,12 +64,14 @@ def enter(c: TestClient, base: str, participant: str) -> dict[str, Any]:
     return body
 
 
-def first_prediction(c: TestClient, base: str, trial: dict[str, Any]) -> httpx.Response:
+def first_prediction(
+    c: TestClient, base: str, trial: dict[str, Any], step: int = 0
+) -> httpx.Response:
     body = {
         "client_id": str(uuid.uuid4()),
         "block": trial["block"],
         "maze_position": trial["maze_position"],
-        "step": 0,
+        "step": step,
         "key": "up",
         "rt_ms": 500.0,
         "onset_ts": 1000.0,
@@ -97,6 +99,8 @@ def test_one_browser_takes_part_in_two_studies(served: FastAPI) -> None:
         ack = first_prediction(c, base, trial)
         assert ack.status_code == 200, ack.text
         assert set(ack.json()) == {"client_id", "received_at", "robot_action", "next_cell"}
+        # A second step: the dashboard's mean RT leaves each maze's first step out.
+        assert first_prediction(c, base, trial, step=1).status_code == 200
     # A reload of either page resumes its own session.
     assert enter(c, f"/s/{SECOND}", "same-person")["session_id"] == second["session_id"]
 
@@ -116,7 +120,8 @@ def test_one_browser_takes_part_in_two_studies(served: FastAPI) -> None:
     ):
         rows = admin.get(url, headers=BEARER).json()["sessions"]
         mine = [row for row in rows if row["session_id"] == state["session_id"]]
-        assert len(mine) == 1 and mine[0]["answered"] == 1, rows
+        assert len(mine) == 1 and mine[0]["answered"] == 2, rows
+        assert mine[0]["mean_rt_ms"] == pytest.approx(500.0), rows
         assert mine[0]["total"] == sum(t["steps"] for t in state["trials"]), rows
 
 
