@@ -3,6 +3,7 @@ replaced, status changes, deletion (each audited), the list, one study, and its 
 
 from __future__ import annotations
 
+import tomllib
 from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -11,10 +12,10 @@ from sqlalchemy.orm import sessionmaker as SessionMaker
 
 from server.admin import store
 from server.clock import iso
-from server.db.models import StudyEntry, StudyStatus
+from server.db.models import SessionStatus, StudyEntry, StudyStatus
 from server.errors import FieldError, NotFound
 from server.study import catalog
-from server.study.config import ConfigError, LoadedConfig, load_config_text
+from server.study.config import ConfigError, LoadedConfig, StudySection, load_config_text
 from server.study.duplicate import next_slug, with_study_id
 from server.study.jobs import check_size
 from server.study.preview import preview
@@ -75,20 +76,35 @@ def summary(entry: StudyEntry, counts: dict[str, int]) -> dict[str, Any]:
     }
 
 
+def _counts(db: Session, entry: StudyEntry, stored: dict[str, dict[str, int]]) -> dict[str, int]:
+    """The study's sessions by stored status, plus `abandoned`: of the in_progress ones, those
+    not seen for its study.abandon_after_minutes (as the dashboard derives it)."""
+    counts = dict(stored.get(entry.slug, catalog.empty_counts()))
+    counts["abandoned"] = (
+        catalog.abandoned_count(db, entry.slug, abandon_minutes(entry.config_text))
+        if counts[SessionStatus.IN_PROGRESS.value]
+        else 0
+    )
+    return counts
+
+
+def abandon_minutes(config_text: str) -> int:
+    """study.abandon_after_minutes of a stored (so valid) text, read without solving it."""
+    minutes = tomllib.loads(config_text).get("study", {}).get("abandon_after_minutes")
+    default: int = StudySection.model_fields["abandon_after_minutes"].default
+    return int(minutes) if minutes is not None else default
+
+
 def list_studies(db: Session) -> dict[str, Any]:
     """Every study, oldest first, with its participants (sessions) by status."""
-    counts = catalog.participant_counts(db)
-    return {
-        "studies": [
-            summary(e, counts.get(e.slug, catalog.empty_counts())) for e in catalog.entries(db)
-        ]
-    }
+    stored = catalog.participant_counts(db)
+    return {"studies": [summary(e, _counts(db, e, stored)) for e in catalog.entries(db)]}
 
 
 def study_detail(db: Session, slug: str) -> dict[str, Any]:
     """One study: its summary, whether it is frozen, its cap, and its config text."""
     entry = _entry(db, slug)
-    counts = catalog.participant_counts(db).get(entry.slug, catalog.empty_counts())
+    counts = _counts(db, entry, catalog.participant_counts(db))
     cap = _loaded(entry).config.study.max_participants
     return {
         **summary(entry, counts),

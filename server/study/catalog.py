@@ -5,6 +5,7 @@ session freezes the content) and the participant cap. Every SQL statement about 
 from __future__ import annotations
 
 import time
+from datetime import timedelta
 from typing import Any
 
 from sqlalchemy import Select, func, select
@@ -219,6 +220,18 @@ def participant_counts(db: Session) -> dict[str, dict[str, int]]:
         key = "pilot" if pilot else status
         counts[key] = counts.get(key, 0) + int(n)
     return out
+
+
+def abandoned_count(db: Session, slug: str, minutes: int) -> int:
+    """Non-pilot sessions in progress but not seen for `minutes`: the dashboard's derived
+    "abandoned" (never stored; they stay among the stored in_progress)."""
+    cutoff = utcnow() - timedelta(minutes=minutes)
+    q = _sessions_of(slug).where(
+        ParticipantSession.status == SessionStatus.IN_PROGRESS,
+        ParticipantSession.pilot.is_(False),
+        ParticipantSession.last_seen_at < cutoff,
+    )
+    return int(db.scalar(q) or 0)
 
 
 def empty_counts() -> dict[str, int]:

@@ -70,7 +70,7 @@ function row(study) {
   status.append(el("span", { class: `status status-${study.status}` }, study.status));
   const p = study.participants || {};
   const counts = el("td", { class: "counts" },
-    `${p.in_progress ?? 0} in progress · ${p.completed ?? 0} completed · ${p.withdrawn ?? 0} withdrawn · ${p.pilot ?? 0} pilot`);
+    `${p.in_progress ?? 0} in progress${p.abandoned ? ` (${p.abandoned} abandoned)` : ""} · ${p.completed ?? 0} completed · ${p.withdrawn ?? 0} withdrawn · ${p.pilot ?? 0} pilot`);
   const version = el("td", { class: "num" }, String(study.version));
   const created = el("td");
   const time = el("time", { datetime: study.created_at, title: `${study.created_at.slice(0, 10)} ${study.created_at.slice(11, 19)} UTC` },

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Iterator
+from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
@@ -65,8 +66,12 @@ def detail(c: TestClient, slug: str) -> dict[str, Any]:
     return body
 
 
-def consented_session(app: FastAPI, slug: str, *, pilot: bool = False) -> None:
-    """A consented session stored under slug, as a per-study URL will make one."""
+def consented_session(
+    app: FastAPI, slug: str, *, pilot: bool = False, unseen: timedelta | None = None
+) -> None:
+    """A consented session stored under slug, as a per-study URL will make one (last seen
+    `unseen` ago, if given)."""
+    last_seen = utcnow() - unseen if unseen is not None else None
     with app.state.services.sessionmaker() as db:
         study = Study(
             config_id=slug, content_hash=uuid.uuid4().hex * 2, config_text="", solver_version="t"
@@ -79,6 +84,7 @@ def consented_session(app: FastAPI, slug: str, *, pilot: bool = False) -> None:
                 token_hash=uuid.uuid4().hex,
                 consented_at=utcnow(),
                 pilot=pilot,
+                **({"last_seen_at": last_seen} if last_seen is not None else {}),
             )
         )
         db.commit()
@@ -124,11 +130,18 @@ def test_create_validates_with_the_loaders_errors(app: FastAPI, c: TestClient) -
 
 
 def test_list_and_detail(app: FastAPI, c: TestClient) -> None:
+    text = variant("short-v2", extra="\nabandon_after_minutes = 5")
     assert c.post("/api/admin/studies", headers=BEARER,
-                  json={"config_toml": variant("short-v2")}).status_code == 201  # fmt: skip
+                  json={"config_toml": text}).status_code == 201  # fmt: skip
     page = new_client(app)
     assert page.get("/", params={"participant": "lister"}).status_code == 200
     assert page.post("/api/consent", json={}).status_code == 200
+    # Abandoned is derived as the dashboard does: in progress, unseen for longer than the
+    # study's own abandon_after_minutes (short.toml: the default 60; short-v2: 5).
+    consented_session(app, "short-v1", unseen=timedelta(minutes=61))
+    consented_session(app, "short-v1", unseen=timedelta(minutes=30))
+    consented_session(app, "short-v1", unseen=timedelta(minutes=90), pilot=True)
+    consented_session(app, "short-v2", unseen=timedelta(minutes=6), pilot=True)
     studies = c.get("/api/admin/studies", headers=BEARER).json()["studies"]
     assert [(s["slug"], s["status"], s["source"], s["version"]) for s in studies] == [
         ("short-v1", "open", "file", 1),
@@ -137,8 +150,12 @@ def test_list_and_detail(app: FastAPI, c: TestClient) -> None:
     first, second = studies
     assert set(first) == {"slug", "status", "source", "version", "content_hash", "created_at",
                           "updated_at", "created_by", "participants"}  # fmt: skip
-    assert first["participants"] == {"in_progress": 1, "completed": 0, "withdrawn": 0, "pilot": 0}
-    assert second["participants"] == {"in_progress": 0, "completed": 0, "withdrawn": 0, "pilot": 0}
+    assert first["participants"] == {
+        "in_progress": 3, "completed": 0, "withdrawn": 0, "pilot": 1, "abandoned": 1
+    }  # fmt: skip
+    assert second["participants"] == {
+        "in_progress": 0, "completed": 0, "withdrawn": 0, "pilot": 1, "abandoned": 0
+    }  # fmt: skip
     assert first["created_by"] == "file:short.toml" and second["created_by"] == "admin-token"
     assert first["created_at"].endswith("+00:00")
     one = detail(c, "short-v1")
@@ -147,6 +164,11 @@ def test_list_and_detail(app: FastAPI, c: TestClient) -> None:
     assert detail(c, "short-v2")["frozen"] is False
     missing = c.get("/api/admin/studies/no-such-study", headers=BEARER)
     assert missing.status_code == 404 and "no-such-study" in missing.json()["detail"]
+    consented_session(app, "short-v2", unseen=timedelta(minutes=6))
+    consented_session(app, "short-v2", unseen=timedelta(minutes=4))
+    assert detail(c, "short-v2")["participants"] == {
+        "in_progress": 2, "completed": 0, "withdrawn": 0, "pilot": 1, "abandoned": 1
+    }  # fmt: skip
 
 
 def test_put_replaces_a_draft_never_with_invalid_text(app: FastAPI, c: TestClient) -> None:

@@ -8,16 +8,19 @@ from __future__ import annotations
 
 import re
 from collections.abc import Iterator
+from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
+from sqlalchemy import update
 
 from server.app import create_app
+from server.clock import utcnow
+from server.db.models import ParticipantSession
 from server.study.config import load_config_text
 from tests.admin.conftest import BEARER, SHORT, LiveStudy, ThreadServer, make_settings
-from tests.admin.test_auth import flat_routes
 
 pytestmark = pytest.mark.browser
 
@@ -53,27 +56,25 @@ def make_draft(study: LiveStudy, slug: str) -> str:
     return text
 
 
-def has_route(study: LiveStudy, method: str, path: str) -> bool:
+def left_midway_long_ago(study: LiveStudy, participant: str) -> None:
+    """A real session of the file study, consented and then not seen for 61 minutes."""
+    with httpx.Client(base_url=study.base_url, timeout=60) as c:
+        assert c.get("/", params={"participant": participant}).status_code == 200
+        assert c.post("/api/consent", json={}).status_code == 200
+        session_id = c.get("/api/session").json()["session_id"]
     app = study.app  # type: ignore[attr-defined]
-    return any(
-        getattr(r, "path", None) == path and method in (getattr(r, "methods", None) or ())
-        for r in flat_routes(app)
-    )
-
-
-def needs_lead_route(study: LiveStudy, method: str, path: str) -> None:
-    """The lead's routes (issue 12 item 2) land on main with the per-study URLs; until this
-    branch merges them, a test that needs one says so instead of failing."""
-    if not has_route(study, method, path):
-        pytest.skip(f"needs {method} {path} (the lead's per-study routes, merged from main)")
+    with app.state.services.sessionmaker() as db:
+        db.execute(
+            update(ParticipantSession)
+            .where(ParticipantSession.public_id == session_id)
+            .values(last_seen_at=utcnow() - timedelta(minutes=61))
+        )
+        db.commit()
 
 
 def unexpected(page: Any, *allowed: str) -> list[str]:
-    """page.problems less the refusals a test provokes (`allowed`: substrings of "STATUS URL"),
-    and less the solve-job probe while that API is not merged (the page then falls back to
-    preview.json)."""
-    fallback = re.compile(r"^404 .*/api/admin/studies/[^/]+/solve$")
-    return [p for p in page.problems if not fallback.match(p) and not any(a in p for a in allowed)]
+    """page.problems less the refusals a test provokes (`allowed`: substrings of "STATUS URL")."""
+    return [p for p in page.problems if not any(a in p for a in allowed)]
 
 
 def no_sideways_scroll(page: Any) -> None:
@@ -94,6 +95,8 @@ def test_studies_page_lists_studies_and_changes_status(
 ) -> None:
     page = admin_page
     make_draft(live_study, "list-a-v1")
+    # One participant left midway long ago: counted in progress, and shown as abandoned.
+    left_midway_long_ago(live_study, "left-long-ago")
     page.goto(f"{live_study.base_url}/admin/studies")
     page.wait_for_selector("#studies[data-ready]")
     no_sideways_scroll(page)
@@ -107,7 +110,8 @@ def test_studies_page_lists_studies_and_changes_status(
         f"/admin/studies/{FILE_STUDY}/dashboard"
     )
     assert file_row.get_attribute("data-status") == "open"
-    assert "1 completed" in file_row.locator("td.counts").inner_text()
+    counts = file_row.locator("td.counts").inner_text()
+    assert "1 in progress (1 abandoned)" in counts and "1 completed" in counts, counts
     time = file_row.locator("time")
     created = live_study.query(
         "SELECT created_at FROM study_registry WHERE slug = ?", (FILE_STUDY,)
@@ -183,8 +187,6 @@ def test_new_study_from_text_and_its_refusal(admin_page: Any, live_study: LiveSt
 
 
 def test_duplicate_and_pilot_link_from_the_list(admin_page: Any, live_study: LiveStudy) -> None:
-    needs_lead_route(live_study, "POST", "/api/admin/studies/{slug}/duplicate")
-    needs_lead_route(live_study, "POST", "/api/admin/studies/{slug}/pilot-links")
     page = admin_page
     page.goto(f"{live_study.base_url}/admin/studies")
     page.wait_for_selector("#studies[data-ready]")
@@ -474,7 +476,6 @@ def test_a_frozen_study_is_read_only_with_its_preview(
 def test_preview_as_participant_opens_the_pilot_in_a_new_tab(
     admin_page: Any, live_study: LiveStudy
 ) -> None:
-    needs_lead_route(live_study, "POST", "/api/admin/studies/{slug}/pilot-links")
     page = admin_page
     make_draft(live_study, "pilot-v1")
     open_designer(page, live_study, "pilot-v1")
