@@ -6,12 +6,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
 
 from server.admin.auth import AdminDep
 from server.admin.studies_service import config_error_body
 from server.deps import ServicesDep
+from server.gzipped import gzipped_response
 from server.jsonbody import StrictJsonRoute
 from server.study import jobs
 from server.study.config import ConfigError
@@ -42,8 +43,9 @@ def job_status(job: str, services: ServicesDep, principal: AdminDep) -> dict[str
 
 
 @router.get("/jobs/{job}/result.json")
-def job_result(job: str, services: ServicesDep, principal: AdminDep) -> Response:
+def job_result(job: str, request: Request, services: ServicesDep, principal: AdminDep) -> Response:
     """A done job's result: exactly preview.json's body for the text it solved; 409 until done
-    (or when it failed), 404 for an unknown job."""
-    body = jobs.job_result(services.read_sessionmaker, services.sessionmaker, job)
-    return Response(body, media_type="application/json")
+    (or when it failed), 404 for an unknown job. Sent as stored (Content-Encoding: gzip) to a
+    client that accepts gzip, as every browser does; decompressed for one that does not."""
+    packed = jobs.job_result(services.read_sessionmaker, services.sessionmaker, job)
+    return gzipped_response(packed, request.headers.get("accept-encoding", ""))

@@ -20,6 +20,7 @@ from sqlalchemy import (
     ForeignKey,
     Index,
     Integer,
+    LargeBinary,
     String,
     Text,
     UniqueConstraint,
@@ -411,7 +412,10 @@ class SolveJob(Base):
     progress: Mapped[float] = mapped_column(Float, default=0.0)  # 0.0 .. 1.0
     message: Mapped[str] = mapped_column(Text, default="")
     error: Mapped[str | None] = mapped_column(Text)
-    result: Mapped[str | None] = mapped_column(Text, deferred=True)  # the preview.json body
+    result: Mapped[str | None] = mapped_column(Text, deferred=True)  # (before 2026-12-17)
+    # The preview.json body, gzip at level 1: a 200 x 200 maze's 4.6 MB are 1 MB, so its commit
+    # holds SQLite's one write lock (and a participant's write behind it) a quarter as long.
+    result_gz: Mapped[bytes | None] = mapped_column(LargeBinary, deferred=True)
     owner: Mapped[str] = mapped_column(String(100))  # the process running it: host:pid:nonce
     heartbeat: Mapped[float] = mapped_column(Float)  # epoch seconds, renewed by its process
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)

@@ -3,6 +3,7 @@ another process is a compare-and-set on the job's status, so a job declared dead
 
 from __future__ import annotations
 
+import gzip
 import time
 from collections.abc import Collection
 from datetime import timedelta
@@ -32,8 +33,23 @@ def live_job(db: Session, key: str) -> SolveJob | None:
     return db.scalars(select(SolveJob).where(SolveJob.live_key == key)).first()
 
 
-def result(db: Session, job_id: str) -> str | None:
-    return db.scalars(select(SolveJob.result).where(SolveJob.id == job_id)).first()
+def result(db: Session, job_id: str) -> bytes | None:
+    """A done job's preview.json body, gzip-compressed (None: no such job, or no result)."""
+    row = db.execute(
+        select(SolveJob.result_gz, SolveJob.result).where(SolveJob.id == job_id)
+    ).first()
+    if row is None:
+        return None
+    packed, text = row
+    if packed is None and text is not None:  # a job stored by a release before result_gz
+        return pack(text)
+    return packed
+
+
+def pack(body: str) -> bytes:
+    """gzip at level 1 (about 25 ms for 4.6 MB; level 6 is 3 times slower for a quarter less),
+    mtime 0 so that the same body packs to the same bytes."""
+    return gzip.compress(body.encode("utf-8"), compresslevel=1, mtime=0)
 
 
 def add(db: Session, job: SolveJob) -> None:
@@ -78,8 +94,8 @@ def set_progress(db: Session, job_id: str, progress: float, message: str) -> boo
     return bool(done.rowcount)  # type: ignore[attr-defined]
 
 
-def finish(db: Session, job_id: str, body: str, message: str) -> bool:
-    """running -> done with its result. Commits."""
+def finish(db: Session, job_id: str, packed: bytes, message: str) -> bool:
+    """running -> done with its result (pack()'s bytes). Commits."""
     done = db.execute(
         update(SolveJob)
         .where(SolveJob.id == job_id, SolveJob.status == SolveJobStatus.RUNNING.value)
@@ -87,7 +103,7 @@ def finish(db: Session, job_id: str, body: str, message: str) -> bool:
             status=SolveJobStatus.DONE.value,
             progress=1.0,
             message=message,
-            result=body,
+            result_gz=packed,
             updated_at=utcnow(),
         )
     )

@@ -232,7 +232,7 @@ class SolveRunner:
 
         t0 = time.perf_counter()
         try:
-            body = preview_json(preview(task.loaded, progress))
+            body = store.pack(preview_json(preview(task.loaded, progress)))
         except _Stopped:
             self._write(store.fail, task.job_id, store.STOPPED)
             return
@@ -337,8 +337,9 @@ def job_status(
 
 def job_result(
     read_sessions: SessionMaker[Session], write_sessions: SessionMaker[Session], job_id: str
-) -> str:
-    """A done job's preview.json text; Conflict while queued or running, or once failed."""
+) -> bytes:
+    """A done job's preview.json text, gzip-compressed as stored; Conflict while queued or
+    running, or once failed."""
     job = _fresh(write_sessions, _job(read_sessions, job_id))
     if job.status == SolveJobStatus.FAILED:
         raise Conflict(f"the solve failed: {job.error}")

@@ -7,6 +7,7 @@ another on the same database, and one `--workers 2` server."""
 
 from __future__ import annotations
 
+import gzip
 import os
 import signal
 import subprocess
@@ -152,6 +153,19 @@ def test_a_job_runs_to_done_and_its_result_is_the_preview(app: FastAPI, c: TestC
     assert result.headers["content-type"] == "application/json"
     direct = c.get(f"/api/admin/studies/{slug}/preview.json", headers=BEARER)
     assert result.content == direct.content  # the same bytes, not only the same JSON
+    # Stored gzip-compressed and sent so to a client that takes gzip (a browser); decompressed
+    # for one that does not.
+    assert result.headers["content-encoding"] == "gzip"
+    with app.state.services.sessionmaker() as db:
+        stored = db.scalar(select(SolveJob.result_gz).where(SolveJob.id == started["job"]))
+    assert stored is not None and gzip.decompress(stored) == direct.content
+    assert len(stored) < len(direct.content) / 3
+    with c.stream("GET", body["result"], headers={**BEARER, "Accept-Encoding": "gzip"}) as raw:
+        assert b"".join(raw.iter_raw()) == stored
+    for refuses in ("identity", "gzip;q=0, identity", "br"):
+        plain = c.get(body["result"], headers={**BEARER, "Accept-Encoding": refuses})
+        assert "content-encoding" not in plain.headers, refuses
+        assert plain.content == direct.content and plain.headers["vary"] == "Accept-Encoding"
     # Done: the same text is not solved again.
     again = c.post(f"/api/admin/studies/{slug}/solve", headers=BEARER)
     assert again.status_code == 200 and again.json() == body
@@ -520,3 +534,16 @@ def test_old_finished_jobs_are_pruned_when_a_job_starts(app: FastAPI, c: TestCli
     assert len(left) == jobs.KEEP_FINISHED, len(left)  # the newest KEEP_FINISHED only
     assert c.get(f"/api/admin/jobs/{ids['old'][0]}", headers=BEARER).status_code == 404
     assert poll(c, r.json()["job"], finished)["status"] == "done"
+
+
+def test_a_result_stored_before_result_gz_is_still_served(app: FastAPI, c: TestClient) -> None:
+    """A job a release before result_gz finished holds its body in `result` (text): served."""
+    job_id = uuid.uuid4().hex
+    body = '{"mazes": {}}'
+    with app.state.services.sessionmaker() as db:
+        db.add(SolveJob(id=job_id, slug="short-v1", content_hash="0" * 64, solver_version="old",
+                        status="done", progress=1.0, message="done", result=body, owner="old",
+                        heartbeat=time.time()))  # fmt: skip
+        db.commit()
+    r = c.get(f"/api/admin/jobs/{job_id}/result.json", headers=BEARER)
+    assert r.status_code == 200 and r.content == body.encode(), r.text
