@@ -39,6 +39,13 @@ Z95 = float(stats.norm.ppf(0.975))
 # loss (it does on large data sets, at |gradient| ~ 1e-5).
 SINGULAR_LOG_SD = math.log(1e-3)
 MAP_GRADIENT_TOL = 1e-3
+# BFGS iterations for the posterior mode. A fit that finds its mode takes 70-150 on 40-200
+# simulated participants; one whose random intercept collapses walks down the funnel for
+# thousands (200 s on 200 identical observers) only to be dropped as singular. Capped, the
+# collapse shows long before (log SD ~ -12 after 300) and the refit without it follows; a fit
+# that is neither found nor collapsed at the cap is reported as not converged
+# (docs/analysis.md, "Speed").
+MAP_MAX_ITER: int | None = 1000  # None: scipy's default, 200 x the parameters
 
 
 def _frame(
@@ -127,7 +134,13 @@ def mixed_logistic(
         model = BinomialBayesMixedGLM.from_formula(
             "correct ~ condition", vc, df, vcp_p=VC_PRIOR_SD, fe_p=FE_PRIOR_SD
         )
-        result = _fit(lambda m=model: m.fit_map(rng=np.random.default_rng(seed)), out)
+        result = _fit(
+            lambda m=model: m.fit_map(
+                rng=np.random.default_rng(seed),
+                minim_opts=None if MAP_MAX_ITER is None else {"maxiter": MAP_MAX_ITER},
+            ),
+            out,
+        )
         if result is None:
             return out
         # A random intercept with no variance in the data sends the joint posterior mode to

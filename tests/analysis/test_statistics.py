@@ -367,6 +367,22 @@ def test_a_random_intercept_without_variance_is_dropped(tmp_path: Path) -> None:
     assert "error" not in got and got["converged"]
 
 
+def test_the_posterior_mode_search_stops_at_its_cap(
+    within_csv: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """MAP_MAX_ITER reaches scipy: a search stopped there, neither at a mode nor collapsed, is
+    reported as not converged (the cap itself is sized in benchmarks/mixed_fit_cap.py)."""
+    from server.analysis import mixed_models
+
+    monkeypatch.setattr(mixed_models, "MAP_MAX_ITER", 3)
+    rows = counted(within_csv)
+    rows["condition"] = rows["policy"]
+    got = mixed_models.mixed_logistic(rows, CONDITIONS)
+    assert got["converged"] is False
+    assert got["error"].startswith("the posterior mode was not found (|gradient| = "), got
+    assert not got["coefficients"]
+
+
 # ---- degenerate data and bad input ---------------------------------------------------------
 
 
