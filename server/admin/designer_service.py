@@ -17,8 +17,8 @@ from server.admin.config_lines import error_line
 from server.errors import NotFound
 from server.study import catalog
 from server.study.config import ConfigError, LoadedConfig, load_config_text
-from server.study.runtime import solution_key
-from solver import PolicySolution, solve_conditions, solve_policies
+from server.study.runtime import max_test_moves, solve_maze
+from solver import PolicySolution
 
 MAX_SEED = 2**63 - 1  # numpy's default_rng takes any non-negative int; sessions draw 63 bits
 
@@ -73,24 +73,12 @@ class MazeSolutions:
         return solved
 
 
-def solve_maze(loaded: LoadedConfig, maze: str) -> dict[str, PolicySolution]:
-    """One maze's conditions solved as startup solves them (runtime.solve_all): a test maze
-    under every condition (mdp_b once per ordering), the practice maze under its policy."""
-    study = loaded.config.study
-    grid = loaded.grids[maze]
-    if maze in study.test_mazes:
-        solved = solve_conditions(grid, loaded.conditions, loaded.solve_options)
-        return {solution_key(c, k): sol for (c, k), sol in solved.items()}
-    policy = study.practice.policy
-    return {policy: solve_policies(grid, [policy], **loaded.solve_options)[policy]}
-
-
 def max_moves(loaded: LoadedConfig, maze: str) -> int:
     """The cut of a sampled trajectory, as the session's plan has it (participant/entry.py)."""
     study = loaded.config.study
     if maze not in study.test_mazes:
         return study.practice.max_moves
-    return study.firefighter_moves if loaded.kind == "firefighter" else study.max_moves
+    return max_test_moves(loaded.config, loaded.kind)
 
 
 def sample(

@@ -29,7 +29,7 @@ from server.participant.links import EntryTicket
 from server.participant.sessions import session_by_token, touch
 from server.study.assignment import plan
 from server.study.design import latin_rows
-from server.study.runtime import StudyRuntime
+from server.study.runtime import StudyRuntime, max_test_moves
 from server.tokens import hash_token, new_token
 
 log = logging.getLogger(__name__)
@@ -238,8 +238,7 @@ def _create_session(
         bias_orders=runtime.condition_orders,
         bias_sampling=study.bias_sampling,
         solutions=runtime.solutions,
-        # A firefighter grid has no terminal: its trajectory lasts the configured moves.
-        max_moves=study.firefighter_moves if runtime.kind == "firefighter" else study.max_moves,
+        max_moves=max_test_moves(runtime.config, runtime.kind),
         practice=practice,
         arm_groups=runtime.arm_groups,
         maze_order_mode=study.maze_order,

@@ -164,20 +164,37 @@ def solve_all(
     out: dict[tuple[str, str], PolicySolution] = {}
     t0 = time.perf_counter()
     for maze in study.test_mazes:
-        grid = loaded.grids[maze]
-        solved = _solve_conditions(loaded, grid, _maze_hook(on_stage, maze))
-        out.update(((maze, solution_key(c, k)), sol) for (c, k), sol in solved.items())
+        out.update(((maze, key), sol) for key, sol in solve_maze(loaded, maze, on_stage).items())
     if study.practice.enabled:
         p = study.practice
-        hook = None
-        if on_stage is not None:
-            hook = _practice_hook(on_stage, p.maze, p.policy)
-        practice = solve_policies(
-            loaded.grids[p.maze], [p.policy], on_stage=hook, **loaded.solve_options
-        )
-        out[(p.maze, p.policy)] = practice[p.policy]
+        out[(p.maze, p.policy)] = _solve_practice(loaded, on_stage)
     log.info("solved %d (maze, policy) pairs in %.2f s", len(out), time.perf_counter() - t0)
     return out
+
+
+def solve_maze(
+    loaded: LoadedConfig, maze: str, on_stage: StageHook | None = None
+) -> dict[str, PolicySolution]:
+    """One maze's solutions by runtime key, as solve_all solves them: a test maze under every
+    condition (mdp_b once per ordering), the practice maze under its policy."""
+    if maze in loaded.config.study.test_mazes:
+        solved = _solve_conditions(loaded, loaded.grids[maze], _maze_hook(on_stage, maze))
+        return {solution_key(c, k): sol for (c, k), sol in solved.items()}
+    return {loaded.config.study.practice.policy: _solve_practice(loaded, on_stage)}
+
+
+def max_test_moves(config: StudyConfig, kind: str) -> int:
+    """The cut of a sampled test trajectory: a firefighter grid has no terminal, so its
+    trajectory lasts study.firefighter_moves; a maze's is capped at study.max_moves."""
+    study = config.study
+    return study.firefighter_moves if kind == "firefighter" else study.max_moves
+
+
+def _solve_practice(loaded: LoadedConfig, on_stage: StageHook | None) -> PolicySolution:
+    p = loaded.config.study.practice
+    hook = None if on_stage is None else _practice_hook(on_stage, p.maze, p.policy)
+    solved = solve_policies(loaded.grids[p.maze], [p.policy], on_stage=hook, **loaded.solve_options)
+    return solved[p.policy]
 
 
 def _maze_hook(

@@ -4,6 +4,8 @@
 // /api/admin/sessions/{id}.json; builds SVG with attributes only (the page's CSP has no inline
 // styles) and text with textContent only.
 
+import { columnLetters, parseCell } from "./layouts.js";
+
 const SVG_NS = "http://www.w3.org/2000/svg";
 const CELL = 30;
 const MARGIN = 18; // room for the column letters and row numbers
@@ -27,26 +29,6 @@ function titled(node, text) {
   const t = svg("title", {}, node);
   t.textContent = text;
   return node;
-}
-
-// Paper cell names: column letters, then the row counted from the bottom (row 0 = bottom).
-export function parseCell(name) {
-  const m = /^([A-Z]+)(\d+)$/.exec(name || "");
-  if (!m) return null;
-  let col = 0;
-  for (const ch of m[1]) col = col * 26 + (ch.charCodeAt(0) - 64);
-  return { col: col - 1, row: Number(m[2]) };
-}
-
-function colName(x) {
-  let n = x + 1;
-  let out = "";
-  while (n) {
-    const r = (n - 1) % 26;
-    out = String.fromCharCode(65 + r) + out;
-    n = Math.floor((n - 1) / 26);
-  }
-  return out;
 }
 
 function actionText(a) {
@@ -150,7 +132,7 @@ class Replay {
     const c = parseCell(name);
     if (!c || !this.trial.layout) return null;
     const height = this.trial.layout.length;
-    return [MARGIN + (c.col + 0.5) * CELL, MARGIN + (height - 1 - c.row + 0.5) * CELL];
+    return [MARGIN + (c.x + 0.5) * CELL, MARGIN + (height - 1 - c.y + 0.5) * CELL];
   }
 
   drawMaze() {
@@ -172,7 +154,7 @@ class Replay {
       const row = height - 1 - i;
       svg("text", { x: 2, y: MARGIN + (i + 0.5) * CELL + 4, "font-size": 9, fill: "#666" }, root).textContent = String(row);
       [...line].forEach((ch, x) => {
-        const name = `${colName(x)}${row}`;
+        const name = `${columnLetters(x)}${row}`;
         const rect = svg("rect", {
           x: MARGIN + x * CELL, y: MARGIN + i * CELL, width: CELL, height: CELL,
           fill: FLOOR[ch] || "#faf8f2", stroke: "#d0d0d0", "stroke-width": 0.5, "data-cell": name,
@@ -182,7 +164,7 @@ class Replay {
       });
     });
     for (let x = 0; x < width; x += 1) {
-      svg("text", { x: MARGIN + (x + 0.5) * CELL, y: 12, "font-size": 9, fill: "#666", "text-anchor": "middle" }, root).textContent = colName(x);
+      svg("text", { x: MARGIN + (x + 0.5) * CELL, y: 12, "font-size": 9, fill: "#666", "text-anchor": "middle" }, root).textContent = columnLetters(x);
     }
     this.trail = svg("polyline", { points: "", fill: "none", stroke: "#888", "stroke-width": 2, "stroke-dasharray": "3 3" }, root);
     this.marks = svg("g", { class: "marks" }, root);

@@ -130,14 +130,19 @@ async function busy(button, work) {
   try { await work(); } finally { button.disabled = false; }
 }
 
+// A final action asks twice: the first click turns the button into "<label> for good?" for 5 s.
+function confirmedTwice(slug, button, label, warning) {
+  if (button.dataset.confirm === "1") return true;
+  button.dataset.confirm = "1";
+  button.textContent = `${label} for good?`;
+  showOutcome(slug, { text: warning });
+  setTimeout(() => { button.dataset.confirm = ""; button.textContent = label; }, 5000);
+  return false;
+}
+
 async function statusChange(slug, action, button) {
-  if (action === "close" && button.dataset.confirm !== "1") {
-    button.dataset.confirm = "1";
-    button.textContent = "Close for good?";
-    showOutcome(slug, { text: "Closing is final (its data stays): click again to close." });
-    setTimeout(() => { button.dataset.confirm = ""; button.textContent = "Close"; }, 5000);
-    return;
-  }
+  if (action === "close" && !confirmedTwice(slug, button, "Close",
+    "Closing is final (its data stays): click again to close.")) return;
   await busy(button, async () => {
     const result = await callApi(`/api/admin/studies/${encodeURIComponent(slug)}/${action}`, { method: "POST", csrf });
     if (result.ok) outcomes.set(slug, { text: `Now ${result.data.status}.` });
@@ -148,13 +153,8 @@ async function statusChange(slug, action, button) {
 
 // A draft without participants may go (audited); it asks twice, as closing does.
 async function deleteDraft(slug, button) {
-  if (button.dataset.confirm !== "1") {
-    button.dataset.confirm = "1";
-    button.textContent = "Delete for good?";
-    showOutcome(slug, { text: "Deleting removes the draft and its text: click again to delete." });
-    setTimeout(() => { button.dataset.confirm = ""; button.textContent = "Delete"; }, 5000);
-    return;
-  }
+  if (!confirmedTwice(slug, button, "Delete",
+    "Deleting removes the draft and its text: click again to delete.")) return;
   await busy(button, async () => {
     const result = await callApi(`/api/admin/studies/${encodeURIComponent(slug)}`, { method: "DELETE", csrf });
     if (!result.ok) { showOutcome(slug, { text: `Not deleted: ${refusal(result)}`, error: true }); return; }
